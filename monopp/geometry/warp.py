@@ -25,6 +25,10 @@ from monopp.geometry.projection import (
 
 __all__ = ["sample", "warp_with_depth", "warp_with_homography"]
 
+# Positions this far (pixels) outside the outermost pixel centres still count as inside, so
+# round-off in a projection does not drop the border; the border value is used there.
+EDGE_TOLERANCE = 1e-3
+
 
 def _matrix(name: str, K: Tensor | Intrinsics) -> Tensor:
     return check_tensor(name, K.K if isinstance(K, Intrinsics) else K, ("B", 3, 3))
@@ -39,8 +43,8 @@ def sample(image: Tensor, pixels: Tensor) -> tuple[Tensor, Tensor]:
 
     Returns:
         sampled [B,C,H',W'] and valid [B,1,H',W'] (bool): the position is finite and inside
-        the image, 0 <= u <= W - 1 and 0 <= v <= H - 1. Outside positions take the border
-        value (they are invalid anyway).
+        the image, 0 <= u <= W - 1 and 0 <= v <= H - 1 (to 1e-3 px). Outside positions
+        take the border value (they are invalid anyway).
     """
     check_tensor("image", image, ("B", "C", "H", "W"))
     check_tensor("pixels", pixels, ("B", 2, "H'", "W'"))
@@ -49,7 +53,8 @@ def sample(image: Tensor, pixels: Tensor) -> tuple[Tensor, Tensor]:
     finite = torch.isfinite(pixels).all(dim=1, keepdim=True)
     pixels = torch.where(finite, pixels, torch.full_like(pixels, OUTSIDE))
     u, v = pixels[:, 0], pixels[:, 1]
-    valid = (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
+    tol = EDGE_TOLERANCE
+    valid = (u >= -tol) & (u <= width - 1 + tol) & (v >= -tol) & (v <= height - 1 + tol)
     grid = torch.stack([2 * u / max(width - 1, 1) - 1, 2 * v / max(height - 1, 1) - 1], dim=-1)
     image = image.expand(batch, -1, -1, -1)
     grid = grid.expand(batch, -1, -1, -1)

@@ -63,8 +63,11 @@ def test_defaults_match_the_schema():
     assert cfg.data.source_frames == (-1, 1)
     assert cfg.data.camera_height == 1.65
     assert cfg.data.intrinsics == "fixed"
-    assert (cfg.model.mono_encoder_layers, cfg.model.warp_encoder_layers,
-            cfg.model.pose_encoder_layers) == (50, 50, 18)
+    assert (
+        cfg.model.mono_encoder_layers,
+        cfg.model.warp_encoder_layers,
+        cfg.model.pose_encoder_layers,
+    ) == (50, 50, 18)
     assert cfg.model.pretrained == "none"
     assert (cfg.model.min_depth, cfg.model.max_depth) == (0.1, 100.0)
     assert cfg.loss.ssim_alpha == 0.85
@@ -78,12 +81,15 @@ def test_defaults_match_the_schema():
 
 def test_default_schedule_is_the_papers():
     s = ScheduleConfig()
-    assert s.warmup == StageConfig(epochs=5, train_teacher=True, mono=1, res=1, pp=1, homo=0,
-                                   consist=0, static_mask=False)
-    assert s.homography == StageConfig(epochs=15, train_teacher=True, mono=1, res=1, pp=1,
-                                       homo=1, consist=0, static_mask=False)
-    assert s.distill == StageConfig(epochs=5, train_teacher=False, mono=1, res=0, pp=0, homo=1,
-                                    consist=1, static_mask=True)
+    assert s.warmup == StageConfig(
+        epochs=5, train_teacher=True, mono=1, res=1, pp=1, homo=0, consist=0, static_mask=False
+    )
+    assert s.homography == StageConfig(
+        epochs=15, train_teacher=True, mono=1, res=1, pp=1, homo=1, consist=0, static_mask=False
+    )
+    assert s.distill == StageConfig(
+        epochs=5, train_teacher=False, mono=1, res=0, pp=0, homo=1, consist=1, static_mask=True
+    )
     assert s.total_epochs == 25
     assert [name for name, _ in s.stages] == ["warmup", "homography", "distill"]
 
@@ -101,10 +107,16 @@ def test_config_is_frozen():
 
 
 def test_yaml_files_merge_left_to_right_and_nested(tmp_path):
-    a = write(tmp_path, "a.yaml", "data:\n  height: 64\n  width: 128\n"
-              "schedule:\n  warmup:\n    epochs: 2\n    res: 0.5\n")
-    b = write(tmp_path, "b.yaml", "data:\n  width: 256\n  source_frames: [-2, 2]\n"
-              "schedule:\n  warmup:\n    epochs: 3\n")
+    a = write(
+        tmp_path,
+        "a.yaml",
+        "data:\n  height: 64\n  width: 128\nschedule:\n  warmup:\n    epochs: 2\n    res: 0.5\n",
+    )
+    b = write(
+        tmp_path,
+        "b.yaml",
+        "data:\n  width: 256\n  source_frames: [-2, 2]\nschedule:\n  warmup:\n    epochs: 3\n",
+    )
     cfg = load_config([a, b])
     assert (cfg.data.height, cfg.data.width) == (64, 256)  # a's height kept, b's width wins
     assert cfg.data.source_frames == (-2, 2)
@@ -123,9 +135,17 @@ def test_lists_replace_instead_of_merging(tmp_path):
 
 def test_overrides_win_last_and_parse_types(tmp_path):
     a = write(tmp_path, "a.yaml", "optim:\n  learning_rate: 0.5\n  batch_size: 4\n")
-    cfg = load_config([a], ["optim.learning_rate=1e-4", "data.source_frames=[-2,2]",
-                            "model.teacher=false", "optim.batch_size=8", "optim.batch_size=6",
-                            "model.pretrained=weights/student.pth"])
+    cfg = load_config(
+        [a],
+        [
+            "optim.learning_rate=1e-4",
+            "data.source_frames=[-2,2]",
+            "model.teacher=false",
+            "optim.batch_size=8",
+            "optim.batch_size=6",
+            "model.pretrained=weights/student.pth",
+        ],
+    )
     assert cfg.optim.learning_rate == 1e-4
     assert isinstance(cfg.optim.learning_rate, float)
     assert cfg.data.source_frames == (-2, 2)
@@ -165,8 +185,9 @@ def test_unknown_key_gives_did_you_mean_with_dotted_path():
 def test_unknown_key_at_depth(tmp_path):
     path = write(tmp_path, "a.yaml", "loss:\n  flat:\n    max_angel_deg: 2.0\n")
     (problem,) = problems_of(paths=[path])
-    assert str(problem) == ("loss.flat.max_angel_deg: unknown key "
-                            "(did you mean 'loss.flat.max_angle_deg'?)")
+    assert str(problem) == (
+        "loss.flat.max_angel_deg: unknown key (did you mean 'loss.flat.max_angle_deg'?)"
+    )
 
 
 def test_unknown_key_in_the_wrong_section_points_to_the_right_one():
@@ -181,12 +202,24 @@ def test_unknown_top_level_key():
 
 def test_several_problems_are_reported_together():
     with pytest.raises(ConfigError) as info:
-        load_config(overrides=["data.heigth=1", "data.width=100", "optim.batch_size=abc",
-                               "model.min_depth=200", "train.device=gpu"])
+        load_config(
+            overrides=[
+                "data.heigth=1",
+                "data.width=100",
+                "optim.batch_size=abc",
+                "model.min_depth=200",
+                "train.device=gpu",
+            ]
+        )
     paths = [p.path for p in info.value.problems]
     assert len(paths) == 5
-    assert set(paths) == {"data.heigth", "data.width", "optim.batch_size", "model.max_depth",
-                          "train.device"}
+    assert set(paths) == {
+        "data.heigth",
+        "data.width",
+        "optim.batch_size",
+        "model.max_depth",
+        "train.device",
+    }
     lines = str(info.value).splitlines()
     assert len(lines) == 5
     assert "optim.batch_size = 'abc': expected int" in lines
@@ -227,62 +260,70 @@ def test_nested_section_must_be_a_mapping():
 # Problems: invariants
 
 
-@pytest.mark.parametrize(("override", "path"), [
-    ("data.height=190", "data.height"),
-    ("data.width=0", "data.width"),
-    ("data.source_frames=[]", "data.source_frames"),
-    ("data.source_frames=[1,1]", "data.source_frames"),
-    ("data.source_frames=[-1,0,1]", "data.source_frames"),
-    ("data.camera_height=-1.65", "data.camera_height"),
-    ("data.camera_pitch_deg=30", "data.camera_pitch_deg"),
-    ("data.camera_roll_deg=-45", "data.camera_roll_deg"),
-    ("data.num_workers=-1", "data.num_workers"),
-    ("data.flip_prob=1.5", "data.flip_prob"),
-    ("data.brightness=1.0", "data.brightness"),
-    ("data.hue=0.6", "data.hue"),
-    ("model.pretrained=foo", "model.pretrained"),
-    ("model.min_depth=0", "model.min_depth"),
-    ("model.min_depth=100", "model.max_depth"),
-    ("model.flow_min=0", "model.flow_min"),
-    ("model.flow_max=-1", "model.flow_max"),
-    ("model.num_scales=5", "model.num_scales"),
-    ("loss.ssim_alpha=1.1", "loss.ssim_alpha"),
-    ("loss.cert_eps_px=0", "loss.cert_eps_px"),
-    ("loss.min_translation=-0.1", "loss.min_translation"),
-    ("loss.flat.max_angle_deg=90", "loss.flat.max_angle_deg"),
-    ("loss.flat.normal_offset=0", "loss.flat.normal_offset"),
-    ("schedule.distill.epochs=-1", "schedule.distill.epochs"),
-    ("schedule.warmup.pp=-1", "schedule.warmup.pp"),
-    ("optim.batch_size=0", "optim.batch_size"),
-    ("optim.learning_rate=0", "optim.learning_rate"),
-    ("optim.lr_milestones=[10,5]", "optim.lr_milestones"),
-    ("optim.lr_gamma=0", "optim.lr_gamma"),
-    ("optim.grad_clip=-1", "optim.grad_clip"),
-    ("train.seed=-1", "train.seed"),
-    ("train.log_every_steps=0", "train.log_every_steps"),
-    ("train.max_nonfinite_steps=0", "train.max_nonfinite_steps"),
-])
+@pytest.mark.parametrize(
+    ("override", "path"),
+    [
+        ("data.height=190", "data.height"),
+        ("data.width=0", "data.width"),
+        ("data.source_frames=[]", "data.source_frames"),
+        ("data.source_frames=[1,1]", "data.source_frames"),
+        ("data.source_frames=[-1,0,1]", "data.source_frames"),
+        ("data.camera_height=-1.65", "data.camera_height"),
+        ("data.camera_pitch_deg=30", "data.camera_pitch_deg"),
+        ("data.camera_roll_deg=-45", "data.camera_roll_deg"),
+        ("data.num_workers=-1", "data.num_workers"),
+        ("data.flip_prob=1.5", "data.flip_prob"),
+        ("data.brightness=1.0", "data.brightness"),
+        ("data.hue=0.6", "data.hue"),
+        ("model.pretrained=foo", "model.pretrained"),
+        ("model.min_depth=0", "model.min_depth"),
+        ("model.min_depth=100", "model.max_depth"),
+        ("model.flow_min=0", "model.flow_min"),
+        ("model.flow_max=-1", "model.flow_max"),
+        ("model.num_scales=5", "model.num_scales"),
+        ("loss.ssim_alpha=1.1", "loss.ssim_alpha"),
+        ("loss.cert_eps_px=0", "loss.cert_eps_px"),
+        ("loss.min_translation=-0.1", "loss.min_translation"),
+        ("loss.flat.max_angle_deg=90", "loss.flat.max_angle_deg"),
+        ("loss.flat.normal_offset=0", "loss.flat.normal_offset"),
+        ("schedule.distill.epochs=-1", "schedule.distill.epochs"),
+        ("schedule.warmup.pp=-1", "schedule.warmup.pp"),
+        ("optim.batch_size=0", "optim.batch_size"),
+        ("optim.learning_rate=0", "optim.learning_rate"),
+        ("optim.lr_milestones=[10,5]", "optim.lr_milestones"),
+        ("optim.lr_gamma=0", "optim.lr_gamma"),
+        ("optim.grad_clip=-1", "optim.grad_clip"),
+        ("train.seed=-1", "train.seed"),
+        ("train.log_every_steps=0", "train.log_every_steps"),
+        ("train.max_nonfinite_steps=0", "train.max_nonfinite_steps"),
+    ],
+)
 def test_invariant_is_checked(override, path):
     assert only_problem(override).path == path
 
 
 def test_invariant_messages():
     assert str(only_problem("data.height=190")) == (
-        "data.height = 190: expected a positive multiple of 32")
+        "data.height = 190: expected a positive multiple of 32"
+    )
     assert str(only_problem("model.min_depth=100")) == (
-        "model.max_depth = 100.0: expected more than model.min_depth (100.0)")
+        "model.max_depth = 100.0: expected more than model.min_depth (100.0)"
+    )
     assert "0 is the target frame" in only_problem("data.source_frames=[0,1]").expected
     assert str(only_problem("data.camera_height=-1")).startswith("data.camera_height = -1.0:")
     assert only_problem("model.pretrained=imagnet").suggestion == "imagenet"
 
 
-@pytest.mark.parametrize(("trapezoid", "expected"), [
-    ("[0.5, 0.3, 0.7, 1.0, 0.0]", "6 values"),
-    ("[0.5, 0.3, 0.7, 1.0, 0.0, 1.5]", "values in [0, 1]"),
-    ("[1.0, 0.3, 0.7, 0.5, 0.0, 1.0]", "y_top < y_bottom"),
-    ("[0.5, 0.7, 0.3, 1.0, 0.0, 1.0]", "x_top_left < x_top_right"),
-    ("[0.5, 0.3, 0.7, 1.0, 1.0, 0.0]", "x_bottom_left < x_bottom_right"),
-])
+@pytest.mark.parametrize(
+    ("trapezoid", "expected"),
+    [
+        ("[0.5, 0.3, 0.7, 1.0, 0.0]", "6 values"),
+        ("[0.5, 0.3, 0.7, 1.0, 0.0, 1.5]", "values in [0, 1]"),
+        ("[1.0, 0.3, 0.7, 0.5, 0.0, 1.0]", "y_top < y_bottom"),
+        ("[0.5, 0.7, 0.3, 1.0, 0.0, 1.0]", "x_top_left < x_top_right"),
+        ("[0.5, 0.3, 0.7, 1.0, 1.0, 0.0]", "x_bottom_left < x_bottom_right"),
+    ],
+)
 def test_malformed_trapezoid(trapezoid, expected):
     problem = only_problem(f"loss.flat.trapezoid={trapezoid}")
     assert problem.path == "loss.flat.trapezoid"
@@ -315,7 +356,7 @@ def test_yaml_syntax_error_names_file_and_line(tmp_path):
     (problem,) = problems_of(paths=[path])
     assert problem.path.startswith(f"{path}:")
     assert "invalid yaml" in str(problem)
-    line = int(problem.path[len(str(path)) + 1:].split(":")[0])
+    line = int(problem.path[len(str(path)) + 1 :].split(":")[0])
     assert 3 <= line <= 4
 
 
@@ -347,10 +388,18 @@ def test_config_error_pickles():
 
 
 def custom_config() -> Config:
-    return load_config(overrides=[
-        "data.source_frames=[-3,-1,2]", "data.camera_pitch_deg=-2.5", "model.pretrained=a.pth",
-        "optim.lr_milestones=[10,20]", "optim.learning_rate=3e-5", "loss.flat.trapezoid="
-        "[0.6,0.3,0.7,1,0,1]", "schedule.homography.homo=0.25", "data.data_path='123'"])
+    return load_config(
+        overrides=[
+            "data.source_frames=[-3,-1,2]",
+            "data.camera_pitch_deg=-2.5",
+            "model.pretrained=a.pth",
+            "optim.lr_milestones=[10,20]",
+            "optim.learning_rate=3e-5",
+            "loss.flat.trapezoid=[0.6,0.3,0.7,1,0,1]",
+            "schedule.homography.homo=0.25",
+            "data.data_path='123'",
+        ]
+    )
 
 
 def test_dump_yaml_round_trips_through_a_file(tmp_path):
@@ -370,10 +419,18 @@ def test_config_to_dict_is_plain_python():
 
 def test_config_diff():
     assert config_diff(Config(), Config()) == []
-    assert config_diff(Config(), custom_config()) == sorted([
-        "data.source_frames", "data.camera_pitch_deg", "model.pretrained",
-        "optim.lr_milestones", "optim.learning_rate", "loss.flat.trapezoid",
-        "schedule.homography.homo", "data.data_path"])
+    assert config_diff(Config(), custom_config()) == sorted(
+        [
+            "data.source_frames",
+            "data.camera_pitch_deg",
+            "model.pretrained",
+            "optim.lr_milestones",
+            "optim.learning_rate",
+            "loss.flat.trapezoid",
+            "schedule.homography.homo",
+            "data.data_path",
+        ]
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -418,9 +475,17 @@ def test_cli_print_config_round_trips(capsys, tmp_path):
 
 def test_cli_repeated_config_overrides_and_run_dir(capsys, tmp_path):
     extra = write(tmp_path, "extra.yaml", "optim:\n  batch_size: 3\n")
-    argv = ["--config", str(REPO / "configs/synthetic_tiny.yaml"), "data.width=256",
-            "--config", str(extra), "--run-dir", "runs/123", "--print-config",
-            "train.run_dir=ignored"]
+    argv = [
+        "--config",
+        str(REPO / "configs/synthetic_tiny.yaml"),
+        "data.width=256",
+        "--config",
+        str(extra),
+        "--run-dir",
+        "runs/123",
+        "--print-config",
+        "train.run_dir=ignored",
+    ]
     assert train.main(argv) == 0
     cfg = config_from_dict(yaml.safe_load(capsys.readouterr().out))
     assert (cfg.optim.batch_size, cfg.data.width, cfg.data.height) == (3, 256, 64)
@@ -447,13 +512,16 @@ def test_cli_without_trainer_says_so(capsys):
 
 def test_cli_subprocess():
     cmd = [sys.executable, "-m", "monopp.train", "--config", "configs/kitti_monopp.yaml"]
-    ok = subprocess.run([*cmd, "--print-config"], cwd=REPO, capture_output=True, text=True,
-                        timeout=60)
+    ok = subprocess.run(
+        [*cmd, "--print-config"], cwd=REPO, capture_output=True, text=True, timeout=60
+    )
     assert ok.returncode == 0, ok.stderr
     assert config_from_dict(yaml.safe_load(ok.stdout)) == load_config(
-        [REPO / "configs/kitti_monopp.yaml"])
-    bad = subprocess.run([*cmd, "data.heigth=1"], cwd=REPO, capture_output=True, text=True,
-                         timeout=60)
+        [REPO / "configs/kitti_monopp.yaml"]
+    )
+    bad = subprocess.run(
+        [*cmd, "data.heigth=1"], cwd=REPO, capture_output=True, text=True, timeout=60
+    )
     assert bad.returncode == 2
     assert "did you mean" in bad.stderr
     assert "Traceback" not in bad.stderr

@@ -16,6 +16,9 @@ import torch
 
 SKY, ROAD, BOX_SIDE, BOX_TOP = 0, 1, 2, 3
 
+# float64 checks are exact to 1e-9, float32 to 1e-5 (relative to the quantity's scale).
+TOL = {torch.float64: 1e-9, torch.float32: 1e-5}
+
 # Boxes in the road frame (origin at the target camera centre, y along the road normal):
 # (x_min, x_max, z_min, z_max, height above road)
 BOXES = ((-2.5, -0.6, 7.0, 12.0, 1.1), (1.4, 3.6, 15.0, 19.0, 2.6))
@@ -61,28 +64,37 @@ def texture(points: np.ndarray) -> np.ndarray:
 
 
 def ray_cast(
-    origin: np.ndarray, dirs: np.ndarray, road_height: float
+    origin: np.ndarray, dirs: np.ndarray, road_height: float, faces: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
-    """First hit along origin + t dirs (road frame). Returns (t, label); t = 0 for sky."""
+    """First hit along origin + t dirs (road frame).
+
+    Returns (t, label), t = 0 for sky; with ``faces`` the label is a plane id instead
+    (0 sky, 1 road, 10 * (box + 1) + slab axis for box faces).
+    """
     best = np.full(dirs.shape[:-1], np.inf)
     label = np.zeros(dirs.shape[:-1], dtype=np.int64)
+    face = np.zeros(dirs.shape[:-1], dtype=np.int64)
     with np.errstate(divide="ignore", invalid="ignore"):
         t_road = (road_height - origin[1]) / dirs[..., 1]
         hit = (dirs[..., 1] > 0) & (t_road > 0)
         best = np.where(hit, t_road, best)
         label = np.where(hit, ROAD, label)
-        for x0, x1, z0, z1, bh in BOXES:
+        face = np.where(hit, ROAD, face)
+        for index, (x0, x1, z0, z1, bh) in enumerate(BOXES):
             lo = np.array([x0, road_height - bh, z0])
             hi = np.array([x1, road_height, z1])
             t1 = (lo - origin) / dirs
             t2 = (hi - origin) / dirs
-            t_near = np.nanmax(np.minimum(t1, t2), axis=-1)
+            entry = np.minimum(t1, t2)
+            t_near = np.nanmax(entry, axis=-1)
             t_far = np.nanmin(np.maximum(t1, t2), axis=-1)
             hit = (t_near <= t_far) & (t_near > 0) & (t_near < best)
             top = np.abs(origin[1] + t_near * dirs[..., 1] - (road_height - bh)) < 1e-9
             best = np.where(hit, t_near, best)
             label = np.where(hit, np.where(top, BOX_TOP, BOX_SIDE), label)
-    return np.where(np.isfinite(best), best, 0.0), label
+            axis = np.argmax(np.nan_to_num(entry, nan=-np.inf), axis=-1)
+            face = np.where(hit, 10 * (index + 1) + axis, face)
+    return np.where(np.isfinite(best), best, 0.0), face if faces else label
 
 
 @dataclass
@@ -96,6 +108,7 @@ class Scene:
     source_height: float
     depth: torch.Tensor  # [1,1,H,W], 0 = sky
     label: torch.Tensor  # [1,1,H,W]
+    face: torch.Tensor  # [1,1,H,W] plane id (see ray_cast)
     height_above_road: torch.Tensor  # [1,1,H,W]
     source_pixels: torch.Tensor  # [1,2,H,W] where each target point projects in the source
     covisible: torch.Tensor  # [1,1,H,W] bool
@@ -129,6 +142,7 @@ def make_scene(
     rays_cam = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T  # z = 1
     dirs = rays_cam @ R_t  # rows: R_t^T ray
     t, label = ray_cast(np.zeros(3), dirs, height)
+    _, face = ray_cast(np.zeros(3), dirs, height, faces=True)
     depth = t  # rays have unit z in the camera frame
     pts_road = t[..., None] * dirs
     pts_cam = t[..., None] * rays_cam
@@ -163,6 +177,7 @@ def make_scene(
         source_height=float(height - normal @ T_st),
         depth=tt(depth)[None, None],
         label=torch.as_tensor(label)[None, None],
+        face=torch.as_tensor(face)[None, None],
         height_above_road=tt(np.where(label > 0, above, 0.0))[None, None],
         source_pixels=tt(
             np.nan_to_num(np.moveaxis(src_pix, -1, 0), nan=-1e3, posinf=-1e3, neginf=-1e3)

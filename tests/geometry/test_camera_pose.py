@@ -2,7 +2,7 @@ import math
 
 import pytest
 import torch
-from conftest import TOL
+from closed_form import TOL
 
 from monopp.geometry import Intrinsics, axis_angle_to_matrix, invert_pose, make_pose
 

@@ -2,8 +2,7 @@ import math
 
 import pytest
 import torch
-from closed_form import BOX_SIDE, BOX_TOP, CITYSCAPES, KITTI, ROAD, ROLLED, kitti_K, make_scene
-from conftest import TOL
+from closed_form import BOX_SIDE, BOX_TOP, CITYSCAPES, KITTI, ROAD, ROLLED, TOL, kitti_K, make_scene
 
 from monopp.geometry import (
     Intrinsics,

@@ -1,7 +1,6 @@
 import pytest
 import torch
-from closed_form import ROAD, make_scene
-from conftest import TOL
+from closed_form import ROAD, TOL, make_scene
 
 from monopp.geometry import (
     Intrinsics,

@@ -1,0 +1,57 @@
+"""Relative pose from two frames: a 6-channel ResNet encoder and a small pose decoder."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from monopp.geometry import axis_angle_to_matrix, invert_pose, make_pose
+from monopp.networks.resnet_encoder import ResNetEncoder
+
+__all__ = ["PoseNet"]
+
+# Output scaling that keeps the initial motion small (the Monodepth2 convention).
+POSE_SCALE = 0.01
+
+
+class PoseNet(nn.Module):
+    """Predict T_src_tgt for a (target, source) pair.
+
+    The frames are fed in temporal order (earlier, later) and the network predicts the motion
+    T_later_earlier as axis-angle + translation; for a source before the target that is
+    T_tgt_src and it is inverted in closed form, so the output is always T_src_tgt (the
+    transform that maps target points into the source frame, GEOMETRY.md).
+
+    Args:
+        num_layers: ResNet depth of the encoder (paper: 18).
+        pretrained: "none", "imagenet" or a .pth path (see :class:`ResNetEncoder`).
+    """
+
+    def __init__(self, num_layers: int = 18, pretrained: str = "none"):
+        super().__init__()
+        self.encoder = ResNetEncoder(num_layers, pretrained, num_images=2)
+        ch = self.encoder.num_ch_enc[-1]
+        self.decoder = nn.Sequential(
+            nn.Conv2d(ch, 256, 1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(256, 256, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(256, 256, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(256, 6, 1),
+        )
+
+    def motion(self, earlier: Tensor, later: Tensor) -> tuple[Tensor, Tensor]:
+        """Axis-angle [B,3] and translation [B,3] of T_later_earlier."""
+        features = self.encoder(torch.cat([earlier, later], dim=1))
+        out = POSE_SCALE * self.decoder(features[-1]).mean(dim=(2, 3))
+        return out[:, :3], out[:, 3:]
+
+    def forward(self, target: Tensor, source: Tensor, offset: int) -> Tensor:
+        """T_src_tgt [B,4,4] for the source at temporal ``offset`` (non-zero) from the target."""
+        if offset == 0:
+            raise ValueError("offset must be non-zero: 0 is the target frame itself")
+        earlier, later = (source, target) if offset < 0 else (target, source)
+        axis_angle, translation = self.motion(earlier, later)
+        T_later_earlier = make_pose(axis_angle_to_matrix(axis_angle), translation)
+        return invert_pose(T_later_earlier) if offset < 0 else T_later_earlier

@@ -1,0 +1,111 @@
+import pytest
+import torch
+import torchvision
+
+from monopp.geometry import invert_pose
+from monopp.networks import DepthDecoder, FlowscaleDecoder, PoseNet, ResNetEncoder, disp_to_depth
+
+
+@pytest.mark.parametrize(
+    "layers, channels", [(18, (64, 64, 128, 256, 512)), (50, (64, 256, 512, 1024, 2048))]
+)
+def test_encoder_features_and_decoder_scales(layers, channels):
+    torch.manual_seed(0)
+    enc = ResNetEncoder(layers).eval()
+    x = torch.rand(2, 3, 64, 96)
+    with torch.no_grad():
+        feats = enc(x)
+    assert enc.num_ch_enc == channels
+    assert [f.shape[1] for f in feats] == list(channels)
+    assert [f.shape[-2:] for f in feats] == [(64 // s, 96 // s) for s in (2, 4, 8, 16, 32)]
+    dec = DepthDecoder(enc.num_ch_enc).eval()
+    with torch.no_grad():
+        disps = dec(feats)
+        only_full = dec(feats, scales=(0,))
+    assert [d.shape for d in disps] == [(2, 1, 64 // 2**s, 96 // 2**s) for s in range(4)]
+    assert all(((d > 0) & (d < 1)).all() for d in disps)
+    assert torch.equal(only_full[0], disps[0]) and only_full[1:] == [None, None, None]
+
+
+def test_encoder_normalises_input_and_checks_shape():
+    enc = ResNetEncoder(18).eval()
+    plain = torchvision.models.resnet18(weights=None)
+    plain.load_state_dict(_trunk_state(enc), strict=False)
+    plain.eval()
+    x = torch.rand(1, 3, 32, 32)
+    with torch.no_grad():
+        ours = enc(x)[0]
+        ref = plain.relu(plain.bn1(plain.conv1((x - 0.45) / 0.225)))
+    assert torch.allclose(ours, ref, atol=1e-6)
+    with pytest.raises(ValueError, match=r"\[B,3,H,W\]"):
+        enc(torch.rand(1, 6, 32, 32))
+
+
+def _trunk_state(enc):
+    mapping = {"stem.0": "conv1", "stem.1": "bn1"}
+    out = {}
+    for k, v in enc.state_dict().items():
+        for a, b in mapping.items():
+            if k.startswith(a + "."):
+                out[b + k[len(a) :]] = v
+        if k.startswith("layers."):
+            i = int(k.split(".")[1])
+            out[f"layer{i + 1}" + k[len(f"layers.{i}") :]] = v
+    return out
+
+
+def test_pretrained_path_and_six_channel_first_conv(tmp_path):
+    ref = torchvision.models.resnet18(weights=None)
+    path = tmp_path / "r18.pth"
+    torch.save(ref.state_dict(), path)
+    enc = ResNetEncoder(18, pretrained=str(path), num_images=2)
+    w = enc.stem[0].weight
+    assert w.shape == (64, 6, 7, 7)
+    assert torch.allclose(w[:, :3], ref.conv1.weight / 2) and torch.allclose(
+        w[:, 3:], ref.conv1.weight / 2
+    )
+    assert torch.equal(enc.layers[3][1].conv2.weight, ref.layer4[1].conv2.weight)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        ResNetEncoder(18, pretrained=str(tmp_path / "missing.pth"))
+
+
+def test_disp_to_depth_range():
+    disp = torch.tensor([0.0, 1.0, 0.5])
+    depth = disp_to_depth(disp, 0.1, 100.0)
+    assert depth[0].item() == pytest.approx(100.0) and depth[1].item() == pytest.approx(0.1)
+    assert (1 / depth[2]).item() == pytest.approx((1 / 0.1 + 1 / 100) / 2)
+    with pytest.raises(ValueError):
+        disp_to_depth(disp, 1.0, 1.0)
+
+
+def test_flowscale_starts_at_the_road_plane_and_scales_with_width():
+    enc = ResNetEncoder(18)
+    dec = FlowscaleDecoder(enc.num_ch_enc, enc.num_ch_enc, -100, 100)
+    feats = enc(torch.rand(1, 3, 64, 128))
+    m = dec(feats, [f.detach() for f in feats], image_width=128)
+    assert all(torch.equal(x, torch.zeros_like(x)) for x in m)
+    # Range: sigmoid 0 and 1 map to f_min and f_max pixels at 640 px, scaled by W / 640.
+    with torch.no_grad():
+        dec.decoder.heads["0"].bias.fill_(50.0)
+    m = dec(feats, feats, image_width=320)
+    assert torch.allclose(m[0], torch.full_like(m[0], 50.0))
+    # The head still receives gradient at the zero initialisation.
+    dec.decoder.heads["0"].bias.data.zero_()
+    dec(feats, feats, image_width=128)[0].sum().backward()
+    assert dec.decoder.heads["0"].weight.grad.abs().sum() > 0
+
+
+def test_pose_net_offset_convention():
+    torch.manual_seed(0)
+    net = PoseNet(18).eval()
+    for p in net.decoder[-1].parameters():  # make the motion large enough to compare
+        p.data.mul_(50)
+    a, b = torch.rand(1, 3, 64, 64), torch.rand(1, 3, 64, 64)
+    with torch.no_grad():
+        T_next = net(target=a, source=b, offset=1)  # b later than a: T_b_a
+        T_prev = net(target=b, source=a, offset=-1)  # a earlier than b: T_a_b
+    assert T_next.shape == (1, 4, 4)
+    assert torch.allclose(T_prev, invert_pose(T_next), atol=1e-6)
+    assert (T_next[0, :3, 3].abs() > 0).any()
+    with pytest.raises(ValueError, match="non-zero"):
+        net(a, b, 0)

@@ -1,0 +1,29 @@
+"""Loss terms and masks (pure functions of tensors; never the config)."""
+
+from monopp.losses.masks import automask, certainty_mask, static_mask
+from monopp.losses.photometric import min_over, photometric_error, ssim_error
+from monopp.losses.smoothness import edge_aware_smoothness
+from monopp.losses.terms import (
+    consistency_loss,
+    homography_loss,
+    masked_mean,
+    mono_loss,
+    pp_loss,
+    residual_loss,
+)
+
+__all__ = [
+    "automask",
+    "certainty_mask",
+    "consistency_loss",
+    "edge_aware_smoothness",
+    "homography_loss",
+    "masked_mean",
+    "min_over",
+    "mono_loss",
+    "photometric_error",
+    "pp_loss",
+    "residual_loss",
+    "ssim_error",
+    "static_mask",
+]

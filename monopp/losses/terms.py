@@ -1,0 +1,163 @@
+"""The loss terms of MonoPP (paper Sec. 3.3) as pure functions of tensors.
+
+Every term returns a scalar. Masks are multiplied in (never used to index), and a term whose
+mask is empty is exactly 0 with a zero (finite) gradient, so an all-masked batch is safe.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+from monopp.losses.masks import automask
+from monopp.losses.photometric import min_over, photometric_error
+
+__all__ = [
+    "masked_mean",
+    "mono_loss",
+    "residual_loss",
+    "pp_loss",
+    "homography_loss",
+    "consistency_loss",
+]
+
+# Error given to invalid pixels before a per-pixel minimum, so a valid candidate wins.
+_INVALID_ERROR = 1e3
+
+
+def masked_mean(value: Tensor, mask: Tensor) -> Tensor:
+    """sum(value over mask) / max(count, 1); non-finite values outside the mask are ignored."""
+    mask = mask.expand_as(value)
+    total = torch.where(mask, value, torch.zeros_like(value)).sum()
+    return total / mask.sum().clamp(min=1).to(value.dtype)
+
+
+def mono_loss(
+    target: Tensor,
+    warped: Sequence[Tensor],
+    sources: Sequence[Tensor],
+    alpha: float = 0.85,
+    use_automask: bool = True,
+    mask: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """L_mono: minimum reprojection error over sources, auto-masked (Monodepth2).
+
+    Args:
+        target: [B,3,H,W] target image.
+        warped: per source, [B,3,H,W] the source warped into the target with the student depth.
+        sources: per source, [B,3,H,W] the unwarped source (for the auto-mask).
+        alpha: SSIM weight.
+        use_automask: apply M_auto.
+        mask: optional extra [B,1,H,W] bool mask (stage 3: M_static).
+
+    Returns:
+        (loss, the mask used [B,1,H,W] bool).
+    """
+    reprojection = [photometric_error(w, target, alpha) for w in warped]
+    best, _ = min_over(reprojection)
+    keep = torch.ones_like(best, dtype=torch.bool)
+    if use_automask:
+        keep = automask(reprojection, [photometric_error(s, target, alpha) for s in sources])
+    if mask is not None:
+        keep = keep & mask
+    return masked_mean(best, keep), keep
+
+
+def residual_loss(
+    target: Tensor, synthesized: Sequence[Tensor], valid: Sequence[Tensor], alpha: float = 0.85
+) -> tuple[Tensor, Tensor, Tensor]:
+    """L_res: pe(I_w sampled at p + u_res, I_t), minimum over the teacher's pairs.
+
+    Args:
+        target: [B,3,H,W].
+        synthesized: per pair, [B,3,H,W] the warped source I_w sampled at p + u_res.
+        valid: per pair, [B,1,H,W] bool (sample inside, gamma valid, pair moving).
+        alpha: SSIM weight.
+
+    Returns:
+        (loss, index of the best pair per pixel [B,1,H,W], any-valid mask [B,1,H,W]).
+    """
+    errors = [
+        torch.where(
+            v,
+            photometric_error(s, target, alpha),
+            torch.full_like(v, _INVALID_ERROR, dtype=target.dtype),
+        )
+        for s, v in zip(synthesized, valid, strict=True)
+    ]
+    best, index = min_over(errors)
+    any_valid = torch.stack(list(valid)).any(dim=0)
+    return masked_mean(best, any_valid), index, any_valid
+
+
+def pp_loss(
+    target: Tensor,
+    warped: Sequence[Sequence[Tensor]],
+    valid: Sequence[Sequence[Tensor]],
+    masks: Sequence[Tensor],
+    alpha: float = 0.85,
+) -> Tensor:
+    """L_pp: each pair's D_pp reprojects every source; min over sources, masked, mean over pairs.
+
+    Args:
+        target: [B,3,H,W].
+        warped: warped[j][s] = source s warped into the target with pair j's D_pp and pose s.
+        valid: valid[j][s], [B,1,H,W] bool.
+        masks: per pair j, [B,1,H,W] bool (M_auto * M_cert_j, moving pairs only).
+        alpha: SSIM weight.
+    """
+    terms = []
+    for warped_j, valid_j, mask_j in zip(warped, valid, masks, strict=True):
+        errors = [
+            torch.where(
+                v,
+                photometric_error(w, target, alpha),
+                torch.full_like(v, _INVALID_ERROR, dtype=target.dtype),
+            )
+            for w, v in zip(warped_j, valid_j, strict=True)
+        ]
+        best, _ = min_over(errors)
+        any_valid = torch.stack(list(valid_j)).any(dim=0)
+        terms.append(masked_mean(best, mask_j & any_valid))
+    return torch.stack(terms).mean() if terms else target.new_zeros(())
+
+
+def homography_loss(
+    target: Tensor,
+    warped: Sequence[Tensor],
+    valid: Sequence[Tensor],
+    flat_masks: Sequence[Tensor],
+    alpha: float = 0.85,
+) -> Tensor:
+    """L_homo: pe(I_w, I_t) on road pixels, normalised by their count; all sources and scales.
+
+    Args:
+        target: [B,3,H,W].
+        warped: per source, [B,3,H,W] the source warped by the road homography (I_w).
+        valid: per source, [B,1,H,W] bool (inside the source, pair moving).
+        flat_masks: per scale, [B,1,H,W] bool M_flat (from that scale's depth).
+        alpha: SSIM weight.
+    """
+    errors = [photometric_error(w, target, alpha) for w in warped]
+    terms = [
+        masked_mean(e, v & flat) for flat in flat_masks for e, v in zip(errors, valid, strict=True)
+    ]
+    return torch.stack(terms).mean() if terms else target.new_zeros(())
+
+
+def consistency_loss(depth_mono: Tensor, depth_pp: Tensor, mask: Tensor) -> Tensor:
+    """L_consist: |D_mono / mean(D_mono) - D_pp / mean(D_pp)| on M_static pixels.
+
+    Each map is normalised by its own mean over the masked pixels of each image, so the term
+    transfers shape, not scale.
+    """
+    mask = mask & (depth_mono > 0) & (depth_pp > 0)
+    count = mask.sum(dim=(1, 2, 3), keepdim=True).clamp(min=1).to(depth_mono.dtype)
+
+    def normalised(d: Tensor) -> Tensor:
+        mean = torch.where(mask, d, torch.zeros_like(d)).sum(dim=(1, 2, 3), keepdim=True) / count
+        return d / mean.clamp(min=1e-6)
+
+    return masked_mean((normalised(depth_mono) - normalised(depth_pp)).abs(), mask)

@@ -247,7 +247,10 @@ class TrainConfig:
         checkpoint_every_steps: Checkpoint interval in steps (0 = only at epoch ends).
         max_steps: Stop after this many steps (0 = no limit).
         val_every_epochs: Validation interval in epochs (0 = never).
-        amp: Mixed-precision training.
+        precision: Autocast precision: fp32 (off), bf16 (CPU or CUDA) or fp16 (CUDA only,
+            with a gradient scaler).
+        sync_batchnorm: Convert BatchNorm layers to SyncBatchNorm under multi-GPU training.
+        ddp_timeout_s: Seconds a distributed collective may wait before the run fails.
         max_nonfinite_steps: Abort after this many consecutive steps with a non-finite loss
             (>= 1).
     """
@@ -260,7 +263,9 @@ class TrainConfig:
     checkpoint_every_steps: int = 1000
     max_steps: int = 0
     val_every_epochs: int = 1
-    amp: bool = False
+    precision: Literal["fp32", "bf16", "fp16"] = "fp32"
+    sync_batchnorm: bool = False
+    ddp_timeout_s: int = 600
     max_nonfinite_steps: int = 10
 
 
@@ -570,6 +575,7 @@ def _validate(cfg: Config, rejected: Iterable[str] = ()) -> list[ConfigProblem]:
                  "val_every_epochs"):
         check(getattr(t, name) >= 0, f"train.{name}", "a non-negative number (0 = off)")
     check(t.max_nonfinite_steps >= 1, "train.max_nonfinite_steps", "a count of at least 1")
+    check(t.ddp_timeout_s >= 1, "train.ddp_timeout_s", "at least 1 second")
     return problems
 
 

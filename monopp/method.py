@@ -1,0 +1,396 @@
+"""MonoPP as one module: the networks and the loss of one training step.
+
+``MonoPP.forward(batch, stage)`` runs the pose net, the student, the planar-parallax teacher
+and every loss term the stage switches on, and returns a :class:`StepOutput`. The trainer
+owns optimisation, freezing, logging and checkpoints; this module owns the method.
+
+Step (DESIGN.md):
+ 1. T_src_tgt[o] = pose_net(target, source[o]) for every source offset o.
+ 2. H[o] = road homography(K, T[o], N, h); I_w[o] = source[o] warped by H[o].
+ 3. student: disparity at 4 scales, upsampled to full resolution, to depth.
+ 4. teacher: m[o] = flowscale(mono features(target), warping encoder(I_w[o])) -> u_res, gamma,
+    D_pp, M_cert (GEOMETRY.md, signed-flow form).
+ 5. masks: M_auto, M_flat (student depth, detached), M_static (when the stage asks).
+ 6. terms with a positive weight; loss = sum(weight * term).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from monopp.batch import Batch
+from monopp.config import Config, StageConfig
+from monopp.geometry import (
+    flat_area_mask,
+    gamma_to_depth,
+    homography,
+    pixel_grid,
+    sample,
+    signed_flow_to_gamma,
+    signed_flow_to_residual_flow,
+    warp_with_depth,
+    warp_with_homography,
+)
+from monopp.losses import (
+    certainty_mask,
+    consistency_loss,
+    edge_aware_smoothness,
+    homography_loss,
+    mono_loss,
+    photometric_error,
+    pp_loss,
+    residual_loss,
+    static_mask,
+)
+from monopp.networks import DepthDecoder, FlowscaleDecoder, PoseNet, ResNetEncoder, disp_to_depth
+
+__all__ = ["MonoPP", "StepOutput", "TERM_NAMES"]
+
+TERM_NAMES = ("mono", "res", "pp", "homo", "consist", "smooth_disp", "smooth_flow")
+
+
+@dataclass
+class TeacherPair:
+    """The teacher's outputs for one source at one scale (full resolution)."""
+
+    m: Tensor  # [B,1,H,W] signed flow, pixels
+    u_res: Tensor  # [B,2,H,W]
+    gamma: Tensor  # [B,1,H,W]
+    depth_pp: Tensor  # [B,1,H,W], 0 = invalid
+    valid: Tensor  # [B,1,H,W] bool: gamma valid and the pair moves
+    cert: Tensor  # [B,1,H,W] bool M_cert
+
+
+@dataclass
+class StepOutput:
+    """What one forward pass computed: the loss, its terms and the maps worth logging."""
+
+    loss: Tensor
+    terms: dict[str, Tensor]
+    weights: dict[str, float]
+    disp: Tensor  # [B,1,H,W] full-resolution student disparity
+    depth: Tensor  # [B,1,H,W] metres
+    poses: dict[int, Tensor]
+    maps: dict[str, Tensor] = field(default_factory=dict)  # images for TensorBoard (detached)
+    moving_fraction: float = 0.0
+
+
+def _upsample(x: Tensor, size: tuple[int, int]) -> Tensor:
+    return (
+        x
+        if x.shape[-2:] == size
+        else F.interpolate(x, size=size, mode="bilinear", align_corners=False)
+    )
+
+
+class MonoPP(nn.Module):
+    """The student, the pose net and (optionally) the planar-parallax teacher.
+
+    Args:
+        cfg: the resolved config (model and loss sections are read).
+    """
+
+    def __init__(self, cfg: Config):
+        super().__init__()
+        m = cfg.model
+        self.cfg = cfg
+        self.scales = tuple(range(m.num_scales))
+        self.mono_encoder = ResNetEncoder(m.mono_encoder_layers, m.pretrained)
+        self.depth_decoder = DepthDecoder(self.mono_encoder.num_ch_enc, self.scales)
+        self.pose_net = PoseNet(m.pose_encoder_layers, m.pretrained)
+        self.has_teacher = m.teacher
+        if m.teacher:
+            self.warp_encoder = ResNetEncoder(m.warp_encoder_layers, m.pretrained)
+            self.flowscale = FlowscaleDecoder(
+                self.mono_encoder.num_ch_enc,
+                self.warp_encoder.num_ch_enc,
+                m.flow_min,
+                m.flow_max,
+                self.scales,
+            )
+        self.frozen_mono_encoder: ResNetEncoder | None = None
+
+    # ----------------------------------------------------------------- the teacher freeze
+    @property
+    def teacher_frozen(self) -> bool:
+        """Whether the teacher has been frozen (stage 3)."""
+        return self.frozen_mono_encoder is not None
+
+    def freeze_teacher(self) -> None:
+        """Stop the teacher from changing (stage 3).
+
+        No gradients, eval mode (BatchNorm statistics stay), and a frozen snapshot of the mono
+        encoder whose features it consumes, so its outputs stop changing while the student's
+        encoder keeps learning.
+        """
+        if not self.has_teacher or self.teacher_frozen:
+            return
+        self.frozen_mono_encoder = copy.deepcopy(self.mono_encoder)
+        for module in (self.warp_encoder, self.flowscale, self.frozen_mono_encoder):
+            module.requires_grad_(False)
+            module.eval()
+
+    def train(self, mode: bool = True) -> MonoPP:
+        """Train/eval mode; the frozen teacher always stays in eval mode."""
+        super().train(mode)
+        if self.teacher_frozen:
+            for module in (self.warp_encoder, self.flowscale, self.frozen_mono_encoder):
+                module.eval()
+        return self
+
+    def student_parameters(self) -> list[nn.Parameter]:
+        """Parameters trained in every stage (student + pose)."""
+        return [
+            *self.mono_encoder.parameters(),
+            *self.depth_decoder.parameters(),
+            *self.pose_net.parameters(),
+        ]
+
+    def teacher_parameters(self) -> list[nn.Parameter]:
+        """The teacher's own parameters (warping encoder + flowscale decoder)."""
+        if not self.has_teacher:
+            return []
+        return [*self.warp_encoder.parameters(), *self.flowscale.parameters()]
+
+    # ---------------------------------------------------------------------- inference
+    def predict_depth(self, image: Tensor, all_scales: bool = False) -> list[Tensor]:
+        """Student depth in metres (full resolution first; only it unless ``all_scales``)."""
+        feats = self.mono_encoder(image)
+        disps = self.depth_decoder(feats, None if all_scales else (0,))
+        size = tuple(image.shape[-2:])
+        m = self.cfg.model
+        return [
+            disp_to_depth(_upsample(d, size), m.min_depth, m.max_depth)
+            for d in disps
+            if d is not None
+        ]
+
+    # ------------------------------------------------------------------- training step
+    def forward(self, batch: Batch, stage: StageConfig) -> StepOutput:  # noqa: C901 - the step reads top to bottom
+        """One training step's forward pass and loss (see the module docstring)."""
+        cfg_m, cfg_l = self.cfg.model, self.cfg.loss
+        target, K = batch.target, batch.intrinsics.K
+        normal, height = batch.normal, batch.camera_height
+        B, _, H, W = target.shape
+        size = (H, W)
+        offsets = batch.offsets
+        pixels = pixel_grid(H, W, target.device, target.dtype)
+        alpha = cfg_l.ssim_alpha
+        weights = {
+            "mono": stage.mono,
+            "res": stage.res,
+            "pp": stage.pp,
+            "homo": stage.homo,
+            "consist": stage.consist,
+            "smooth_disp": cfg_l.disp_smoothness,
+            "smooth_flow": cfg_l.flow_smoothness,
+        }
+        use_teacher = self.has_teacher and (
+            stage.res > 0
+            or stage.pp > 0
+            or stage.consist > 0
+            or stage.static_mask
+            or cfg_l.flow_smoothness > 0
+        )
+        if not use_teacher or self.teacher_frozen:
+            weights["smooth_flow"] = 0.0
+        if not self.has_teacher:
+            weights.update(res=0.0, pp=0.0, consist=0.0)
+
+        # 1. poses
+        poses = {o: self.pose_net(batch.target_aug, batch.sources_aug[o], o) for o in offsets}
+        # Standstill pairs carry no parallax. |T| is metric only once L_homo acts on the pose;
+        # before that (warm-up) only exactly-still pairs are dropped (v_min does the rest).
+        threshold = cfg_l.min_translation if stage.homo > 0 else 1e-6
+        moving = {
+            o: (poses[o][:, :3, 3].norm(dim=-1) >= threshold).view(B, 1, 1, 1) for o in offsets
+        }
+
+        # 2. road homographies and the homography-warped sources
+        homographies = {o: homography(K, poses[o], normal, height) for o in offsets}
+        warped_h = {o: warp_with_homography(batch.sources[o], homographies[o]) for o in offsets}
+
+        # 3. student
+        feats = self.mono_encoder(batch.target_aug)
+        disps_native = [d for d in self.depth_decoder(feats) if d is not None]
+        disps = [_upsample(d, size) for d in disps_native]
+        depths = [disp_to_depth(d, cfg_m.min_depth, cfg_m.max_depth) for d in disps]
+
+        # 4. teacher
+        teacher: list[dict[int, TeacherPair]] = []
+        if use_teacher:
+            teacher = self._teacher(batch, feats, poses, homographies, moving, pixels)
+
+        # 5-6. masks and terms, averaged over scales
+        terms = {name: target.new_zeros(()) for name in TERM_NAMES}
+        static = None
+        if use_teacher and (stage.static_mask or stage.consist > 0):
+            static, depth_pp_best = self._static_mask(
+                teacher[0], depths[0].detach(), target, warped_h, alpha
+            )
+            # Where the teacher has no depth (standstill, epipole, invalid) it cannot call a
+            # pixel dynamic: L_mono keeps it; L_consist uses only pixels with a teacher depth.
+            keep_for_mono = static | (depth_pp_best <= 0)
+        maps: dict[str, Tensor] = {}
+        n_scales = len(depths)
+        for s, depth_s in enumerate(depths):
+            warped = [warp_with_depth(batch.sources[o], depth_s, poses[o], K)[0] for o in offsets]
+            value, auto = mono_loss(
+                target,
+                warped,
+                [batch.sources[o] for o in offsets],
+                alpha,
+                cfg_l.automask,
+                keep_for_mono if (stage.static_mask and static is not None) else None,
+            )
+            terms["mono"] = terms["mono"] + value / n_scales
+            image_s = F.interpolate(target, size=disps_native[s].shape[-2:], mode="area")
+            terms["smooth_disp"] = (
+                terms["smooth_disp"] + edge_aware_smoothness(disps_native[s], image_s) / 2**s
+            )
+            if weights["homo"] > 0:
+                flat = flat_area_mask(
+                    depth_s.detach(),
+                    K,
+                    normal,
+                    height,
+                    n=cfg_l.flat.normal_offset,
+                    max_angle_deg=cfg_l.flat.max_angle_deg,
+                    max_gamma=cfg_l.flat.max_gamma,
+                    trapezoid=cfg_l.flat.trapezoid,
+                    rescale_to_height=cfg_l.flat.rescale_to_height,
+                )
+                terms["homo"] = (
+                    terms["homo"]
+                    + homography_loss(
+                        target,
+                        [warped_h[o][0] for o in offsets],
+                        [warped_h[o][1] for o in offsets],
+                        [flat],
+                        alpha,
+                    )
+                    / n_scales
+                )
+                if s == 0:
+                    maps["flat_mask"] = flat
+            if use_teacher:
+                pairs = teacher[s]
+                if weights["res"] > 0:
+                    synth, valid = [], []
+                    for o in offsets:
+                        sampled, inside = sample(warped_h[o][0], pixels + pairs[o].u_res)
+                        synth.append(sampled)
+                        valid.append(inside & pairs[o].valid)
+                    terms["res"] = (
+                        terms["res"] + residual_loss(target, synth, valid, alpha)[0] / n_scales
+                    )
+                if weights["pp"] > 0:
+                    warped_pp, valid_pp, masks_pp = [], [], []
+                    for j in offsets:
+                        ws, vs = [], []
+                        for o in offsets:
+                            w, v = warp_with_depth(batch.sources[o], pairs[j].depth_pp, poses[o], K)
+                            ws.append(w)
+                            vs.append(v)
+                        warped_pp.append(ws)
+                        valid_pp.append(vs)
+                        masks_pp.append(auto & pairs[j].cert & pairs[j].valid)
+                    terms["pp"] = (
+                        terms["pp"]
+                        + pp_loss(target, warped_pp, valid_pp, masks_pp, alpha) / n_scales
+                    )
+                sig = [
+                    (pairs[o].m / (W / 640.0) - cfg_m.flow_min) / (cfg_m.flow_max - cfg_m.flow_min)
+                    for o in offsets
+                ]
+                terms["smooth_flow"] = terms["smooth_flow"] + sum(
+                    edge_aware_smoothness(x, target, normalise=False) for x in sig
+                ) / (len(offsets) * 2**s)
+            if s == 0:
+                maps["auto_mask"] = auto
+        if static is not None and weights["consist"] > 0:
+            terms["consist"] = consistency_loss(depths[0], depth_pp_best.detach(), static)
+
+        loss = sum(weights[name] * terms[name] for name in TERM_NAMES if weights[name] > 0)
+        if not isinstance(loss, Tensor):
+            loss = target.new_zeros((), requires_grad=True)
+        o0 = offsets[0]
+        maps.update(warped_source=warped_h[o0][0].detach())
+        if use_teacher:
+            maps.update(gamma=teacher[0][o0].gamma.detach(), cert_mask=teacher[0][o0].cert)
+        if static is not None:
+            maps["static_mask"] = static
+        moving_fraction = float(torch.stack([moving[o].float().mean() for o in offsets]).mean())
+        return StepOutput(
+            loss=loss,
+            terms=terms,
+            weights=weights,
+            disp=disps[0],
+            depth=depths[0],
+            poses=poses,
+            maps=maps,
+            moving_fraction=moving_fraction,
+        )
+
+    def _teacher(
+        self, batch, feats, poses, homographies, moving, pixels
+    ) -> list[dict[int, TeacherPair]]:
+        """Planar-parallax outputs per scale and source (full resolution)."""
+        cfg_l = self.cfg.loss
+        K, normal, height = batch.intrinsics.K, batch.normal, batch.camera_height
+        H, W = batch.target.shape[-2:]
+        eps = cfg_l.cert_eps_px * W / 640.0
+        frozen = self.teacher_frozen
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not frozen):
+            mono_feats = self.frozen_mono_encoder(batch.target_aug) if frozen else feats
+            per_offset = {}
+            for o in batch.offsets:
+                warped_aug, _ = warp_with_homography(batch.sources_aug[o], homographies[o])
+                per_offset[o] = self.flowscale(mono_feats, self.warp_encoder(warped_aug), W)
+        out: list[dict[int, TeacherPair]] = []
+        for s in self.scales:
+            pairs = {}
+            for o in batch.offsets:
+                m = _upsample(per_offset[o][s], (H, W))
+                u_res = signed_flow_to_residual_flow(m, pixels, K, poses[o])
+                gamma, valid = signed_flow_to_gamma(m, pixels, K, poses[o], normal, height)
+                depth_pp, positive = gamma_to_depth(
+                    gamma, pixels, K, normal, height, return_valid=True
+                )
+                ok = valid & positive & moving[o]
+                depth_pp = torch.where(
+                    ok, depth_pp.clamp(self.cfg.model.min_depth, self.cfg.model.max_depth), 0
+                )
+                cert = certainty_mask(
+                    u_res, depth_pp, pixels, K, poses[o], homographies[o], eps, valid=ok
+                )
+                pairs[o] = TeacherPair(
+                    m=m, u_res=u_res, gamma=gamma, depth_pp=depth_pp, valid=ok, cert=cert
+                )
+            out.append(pairs)
+        return out
+
+    def _static_mask(self, pairs, depth_mono, target, warped_h, alpha):
+        """M_static from the pair whose residual synthesis fits best, per pixel (scale 0)."""
+        H, W = target.shape[-2:]
+        pixels = pixel_grid(H, W, target.device, target.dtype)
+        errors, candidates = [], []
+        for o, pair in pairs.items():
+            sampled, inside = sample(warped_h[o][0], pixels + pair.u_res)
+            ok = inside & pair.valid & pair.cert
+            errors.append(
+                torch.where(
+                    ok,
+                    photometric_error(sampled, target, alpha),
+                    torch.full_like(ok, 1e3, dtype=target.dtype),
+                )
+            )
+            candidates.append(torch.where(ok, pair.depth_pp, torch.zeros_like(pair.depth_pp)))
+        index = torch.cat(errors, dim=1).argmin(dim=1, keepdim=True)
+        depth_pp = torch.cat(candidates, dim=1).gather(1, index)
+        return static_mask(depth_mono, depth_pp, self.cfg.loss.static_delta), depth_pp

@@ -1,0 +1,548 @@
+"""The training loop: stages, optimiser, checkpoints, logging, validation, multi-GPU.
+
+Reads top to bottom: :meth:`Trainer.fit` walks the epochs, :meth:`Trainer.train_step` runs one
+step of :class:`monopp.method.MonoPP`, :meth:`Trainer.save` / :meth:`Trainer.load` write and
+restore everything needed to continue exactly.
+
+Reproducibility: each sample's augmentation is seeded by (seed, epoch, index), independent of
+worker count and batch order, and the sample order of an epoch is a pure function of (seed,
+epoch). A checkpoint written after k batches of an epoch therefore resumes with batch k + 1
+and the same losses as an uninterrupted run (on CPU with the same seed).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch.utils.data import DataLoader, Dataset, Sampler
+from tqdm import tqdm
+
+from monopp.batch import Batch, collate
+from monopp.config import Config, config_diff, config_from_dict, config_to_dict, dump_yaml
+from monopp.evaluation.metrics import METRIC_NAMES, compute_depth_metrics
+from monopp.method import TERM_NAMES, MonoPP
+from monopp.schedule import stage_at
+from monopp.utils.checkpoint import load_checkpoint, save_checkpoint
+from monopp.utils.distributed import DistInfo, all_reduce_mean
+from monopp.utils.seed import item_seed, rng_state, seed_everything, set_rng_state
+
+__all__ = ["Trainer", "TrainingError", "StepResult"]
+
+# Config fields that must match for a checkpoint to be loaded into a model.
+MODEL_FIELDS = ("model",)
+
+
+class TrainingError(RuntimeError):
+    """Training cannot go on (e.g. too many non-finite steps in a row)."""
+
+
+@dataclass
+class StepResult:
+    """Scalars of one step (images are logged separately)."""
+
+    loss: float
+    terms: dict[str, float]
+    stage: str
+    skipped: bool = False
+    bad_terms: list[str] = field(default_factory=list)
+    moving_fraction: float = 0.0
+
+
+class SeededItems(Dataset):
+    """Wraps a dataset so that item (epoch, index) draws its randomness from its own seed.
+
+    The global RNG states of the calling process are restored afterwards, so the wrapper
+    changes nothing for the training loop when it runs in the main process.
+    """
+
+    def __init__(self, dataset: Dataset, seed: int):
+        self.dataset = dataset
+        self.seed = seed
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, key: tuple[int, int]):
+        epoch, index = key
+        state = rng_state()
+        try:
+            seed_everything(item_seed(self.seed, epoch, index))
+            return self.dataset[index]
+        finally:
+            set_rng_state(state)
+
+
+class EpochSampler(Sampler):
+    """Yields (epoch, index) keys: a seeded permutation per epoch, sharded over ranks.
+
+    Args:
+        size: dataset length.
+        seed: run seed.
+        shuffle: permute (training) or keep the order (validation).
+        rank: this process's rank.
+        world_size: number of processes; every rank gets the same number of items.
+    """
+
+    def __init__(
+        self, size: int, seed: int, shuffle: bool = True, rank: int = 0, world_size: int = 1
+    ):
+        self.size, self.seed, self.shuffle = size, seed, shuffle
+        self.rank, self.world_size = rank, world_size
+        self.epoch = 0
+        self.skip = 0
+
+    def set_epoch(self, epoch: int, skip: int = 0) -> None:
+        """Select the epoch and how many of this rank's items to skip (resuming mid-epoch)."""
+        self.epoch, self.skip = epoch, skip
+
+    def _indices(self) -> list[int]:
+        if self.shuffle:
+            g = torch.Generator().manual_seed(item_seed(self.seed, self.epoch, -1))
+            order = torch.randperm(self.size, generator=g).tolist()
+        else:
+            order = list(range(self.size))
+        per_rank = math.ceil(self.size / self.world_size)
+        order = (order * (1 + self.world_size))[: per_rank * self.world_size]  # pad evenly
+        return order[self.rank :: self.world_size]
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        for index in self._indices()[self.skip :]:
+            yield (self.epoch, index)
+
+    def __len__(self) -> int:
+        return max(0, math.ceil(self.size / self.world_size) - self.skip)
+
+
+def _resolve_device(name: str) -> torch.device:
+    if name == "cuda" or (name == "auto" and torch.cuda.is_available()):
+        if not torch.cuda.is_available():
+            raise TrainingError("train.device = 'cuda' but no CUDA device is available")
+        return torch.device("cuda")
+    return torch.device("cpu")
+
+
+class Trainer:
+    """Trains MonoPP on a dataset of :class:`monopp.batch.Sample`.
+
+    Args:
+        cfg: the resolved config.
+        train_set: training dataset (indexable, yields Samples).
+        val_set: optional validation dataset (Samples with sources; depth_gt when available).
+        run_dir: where config.yaml, checkpoints/, TensorBoard events and train_log.jsonl go
+            (None: nothing is written; for tests).
+        dist: the process's place in a torchrun job.
+    """
+
+    def __init__(
+        self,
+        cfg: Config,
+        train_set: Dataset,
+        val_set: Dataset | None = None,
+        run_dir: str | Path | None = None,
+        dist: DistInfo | None = None,
+    ):
+        self.cfg = cfg
+        self.dist = dist or DistInfo()
+        self.device = _resolve_device(cfg.train.device)
+        if self.dist.enabled and self.device.type == "cuda":
+            self.device = torch.device("cuda", self.dist.local_rank)
+        seed_everything(cfg.train.seed)
+        self.model = MonoPP(cfg).to(self.device)
+        if self.dist.enabled and cfg.train.sync_batchnorm and self.device.type == "cuda":
+            self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
+        self.train_set, self.val_set = train_set, val_set
+        self.run_dir = Path(run_dir) if run_dir is not None else None
+        self.epoch = 0  # the epoch being trained (0-based)
+        self.epoch_step = 0  # batches of this rank done in the current epoch
+        self.step = 0  # optimiser steps done in total
+        self.stage_name = ""
+        self.nonfinite_in_a_row = 0
+        self.best_score = math.inf
+        self.optimizer = self._make_optimizer()
+        self.ddp = self._wrap()
+        self._writer = None
+        self._log_file = None
+        self.sampler = EpochSampler(
+            len(train_set), cfg.train.seed, True, self.dist.rank, self.dist.world_size
+        )
+
+    # ------------------------------------------------------------------ construction
+    def _trainable(self) -> list[torch.nn.Parameter]:
+        params = self.model.student_parameters()
+        if not self.model.teacher_frozen:
+            params += self.model.teacher_parameters()
+        return [p for p in params if p.requires_grad]
+
+    def _make_optimizer(self) -> torch.optim.Optimizer:
+        o = self.cfg.optim
+        return torch.optim.Adam(
+            self._trainable(), lr=self._lr_at(self.epoch), weight_decay=o.weight_decay
+        )
+
+    def _lr_at(self, epoch: int) -> float:
+        o = self.cfg.optim
+        return o.learning_rate * o.lr_gamma ** sum(epoch >= m for m in o.lr_milestones)
+
+    def _wrap(self):
+        if not self.dist.enabled:
+            return self.model
+        from torch.nn.parallel import DistributedDataParallel
+
+        ids = [self.device.index] if self.device.type == "cuda" else None
+        return DistributedDataParallel(self.model, device_ids=ids, find_unused_parameters=True)
+
+    @property
+    def main(self) -> bool:
+        """Whether this process writes logs and checkpoints."""
+        return self.dist.is_main and self.run_dir is not None
+
+    # ------------------------------------------------------------------ stages
+    def _enter_stage(self, epoch: int) -> None:
+        name, stage = stage_at(self.cfg.schedule, epoch)
+        if name == self.stage_name:
+            return
+        self.stage_name = name
+        if not stage.train_teacher and self.model.has_teacher and not self.model.teacher_frozen:
+            self.model.freeze_teacher()
+            self.optimizer = self._make_optimizer()  # over the networks that still train
+            self.ddp = self._wrap()
+            self._print(
+                f"epoch {epoch}: entering stage '{name}', teacher frozen, optimiser rebuilt"
+            )
+        else:
+            self._print(f"epoch {epoch}: entering stage '{name}'")
+
+    # ------------------------------------------------------------------ one step
+    def _autocast(self):
+        precision = self.cfg.train.precision
+        if precision == "fp32":
+            return torch.autocast(self.device.type, enabled=False)
+        if precision == "fp16" and self.device.type != "cuda":
+            raise TrainingError("train.precision = 'fp16' needs CUDA; use 'bf16' on CPU")
+        dtype = torch.bfloat16 if precision == "bf16" else torch.float16
+        return torch.autocast(self.device.type, dtype=dtype)
+
+    def train_step(self, batch: Batch) -> StepResult:
+        """One optimisation step on ``batch`` (skipped, and named, when anything is non-finite)."""
+        _, stage = stage_at(self.cfg.schedule, self.epoch)
+        batch = batch.to(self.device, non_blocking=True)
+        self.model.train()
+        self.optimizer.zero_grad(set_to_none=True)
+        with self._autocast():
+            out = self.ddp(batch, stage)
+        terms = {k: float(v.detach()) for k, v in out.terms.items()}
+        bad = [k for k in TERM_NAMES if out.weights[k] > 0 and not math.isfinite(terms[k])]
+        if not math.isfinite(float(out.loss.detach())) and not bad:
+            bad = ["loss"]
+        if not bad:
+            out.loss.backward()
+            if any(
+                p.grad is not None and not torch.isfinite(p.grad).all() for p in self._trainable()
+            ):
+                bad = ["gradients"]
+        if bad:
+            self.optimizer.zero_grad(set_to_none=True)
+            self.nonfinite_in_a_row += 1
+            warnings.warn(
+                f"step {self.step}: non-finite {', '.join(bad)} in batch {batch.names[:4]}; "
+                f"step skipped ({self.nonfinite_in_a_row} in a row)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            if self.nonfinite_in_a_row >= self.cfg.train.max_nonfinite_steps:
+                raise TrainingError(
+                    f"{self.nonfinite_in_a_row} steps in a row had non-finite values "
+                    f"({', '.join(bad)}); stopping (train.max_nonfinite_steps)"
+                )
+            return StepResult(float("nan"), terms, self.stage_name, True, bad, out.moving_fraction)
+        self.nonfinite_in_a_row = 0
+        if self.cfg.optim.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(self._trainable(), self.cfg.optim.grad_clip)
+        self.optimizer.step()
+        self.step += 1
+        self._last_maps = (batch, out) if self._wants_images() else None
+        return StepResult(
+            float(out.loss.detach()), terms, self.stage_name, False, [], out.moving_fraction
+        )
+
+    # ------------------------------------------------------------------ the loop
+    def _loader(self, dataset: Dataset, sampler: Sampler) -> DataLoader:
+        workers = self.cfg.data.num_workers
+        return DataLoader(
+            SeededItems(dataset, self.cfg.train.seed),
+            batch_size=self.cfg.optim.batch_size,
+            sampler=sampler,
+            num_workers=workers,
+            collate_fn=collate,
+            pin_memory=self.device.type == "cuda",
+            drop_last=True,
+            persistent_workers=False,
+        )
+
+    def fit(self) -> dict[str, Any]:
+        """Train to the end of the schedule (or ``train.max_steps``); returns the last summary."""
+        cfg = self.cfg
+        total = cfg.schedule.total_epochs
+        if len(self.train_set) < cfg.optim.batch_size * self.dist.world_size:
+            raise TrainingError(
+                f"the training set has {len(self.train_set)} samples, fewer than one batch "
+                f"(optim.batch_size = {cfg.optim.batch_size} x {self.dist.world_size} processes)"
+            )
+        if self.main:
+            self._open_logs()
+        summary: dict[str, Any] = {}
+        while self.epoch < total:
+            self._enter_stage(self.epoch)
+            for group in self.optimizer.param_groups:
+                group["lr"] = self._lr_at(self.epoch)
+            self.sampler.set_epoch(self.epoch, skip=self.epoch_step * cfg.optim.batch_size)
+            loader = self._loader(self.train_set, self.sampler)
+            start = time.time()
+            sums: dict[str, float] = {}
+            count = 0
+            bar = tqdm(
+                loader,
+                desc=f"epoch {self.epoch} [{self.stage_name}]",
+                disable=not self.dist.is_main,
+                leave=False,
+                dynamic_ncols=True,
+            )
+            stopped_early = False
+            for batch in bar:
+                result = self.train_step(batch)
+                self.epoch_step += 1
+                if not result.skipped:
+                    count += 1
+                    for k, v in {"loss": result.loss, **result.terms}.items():
+                        sums[k] = sums.get(k, 0.0) + v
+                    bar.set_postfix(loss=f"{result.loss:.4f}")
+                self._log_step(result)
+                every = cfg.train.checkpoint_every_steps
+                if self.main and every and self.step % every == 0:
+                    self.save(self.run_dir / "checkpoints" / "last.pt")
+                if cfg.train.max_steps and self.step >= cfg.train.max_steps:
+                    stopped_early = (
+                        self.epoch_step < len(loader) + self.sampler.skip // cfg.optim.batch_size
+                    )
+                    break
+            finished_epoch = not stopped_early
+            means = {k: v / max(count, 1) for k, v in sums.items()}
+            summary = {"epoch": self.epoch, "stage": self.stage_name, "steps": self.step, **means}
+            summary["seconds"] = round(time.time() - start, 2)
+            if finished_epoch:
+                every = cfg.train.val_every_epochs
+                if every and self.val_set is not None and (self.epoch + 1) % every == 0:
+                    summary["val"] = self.validate()
+                self.epoch += 1
+                self.epoch_step = 0
+            if self.main:
+                self._epoch_end(summary)
+            if cfg.train.max_steps and self.step >= cfg.train.max_steps:
+                break
+        if self.main:
+            self._close_logs()
+        return summary
+
+    # ------------------------------------------------------------------ validation
+    @torch.no_grad()
+    def validate(self) -> dict[str, float]:
+        """Mean photometric L_mono on the validation set, and depth metrics where GT exists."""
+        assert self.val_set is not None
+        self.model.eval()
+        sampler = EpochSampler(
+            len(self.val_set), self.cfg.train.seed, False, self.dist.rank, self.dist.world_size
+        )
+        loader = DataLoader(
+            SeededItems(self.val_set, self.cfg.train.seed),
+            batch_size=self.cfg.optim.batch_size,
+            sampler=sampler,
+            num_workers=0,
+            collate_fn=collate,
+        )
+        _, stage = stage_at(self.cfg.schedule, self.epoch)
+        losses, metrics = (
+            [],
+            {("metric", k): [] for k in METRIC_NAMES} | {("median", k): [] for k in METRIC_NAMES},
+        )
+        for batch in loader:
+            batch = batch.to(self.device)
+            if batch.sources:
+                out = self.model(batch, stage)
+                losses.append(float(out.terms["mono"]))
+                depth = out.depth
+            else:
+                depth = self.model.predict_depth(batch.target_aug)[0]
+            if batch.depth_gt is not None:
+                pred = F.interpolate(
+                    depth, size=batch.depth_gt.shape[-2:], mode="bilinear", align_corners=False
+                )
+                for gt_i, pred_i in zip(batch.depth_gt, pred, strict=True):
+                    valid = (gt_i > 1e-3) & (gt_i < 80)
+                    if valid.sum() < 10:
+                        continue
+                    g, p = gt_i[valid].cpu().numpy(), pred_i[valid].cpu().numpy()
+                    for kind, median in (("metric", False), ("median", True)):
+                        values = compute_depth_metrics(g, p, median)
+                        for k, v in values.items():
+                            metrics.setdefault((kind, k), []).append(v)
+        self.model.train()
+        out: dict[str, float] = {}
+        if losses:
+            out["mono"] = float(all_reduce_mean(torch.tensor(np.mean(losses))))
+        for (kind, k), values in metrics.items():
+            if values:
+                out[f"{kind}/{k}"] = float(all_reduce_mean(torch.tensor(np.mean(values))))
+        return out
+
+    # ------------------------------------------------------------------ checkpoints
+    def state(self) -> dict[str, Any]:
+        """Everything needed to continue exactly."""
+        return {
+            "config": config_to_dict(self.cfg),
+            "model": self.model.state_dict(),
+            "teacher_frozen": self.model.teacher_frozen,
+            "optimizer": self.optimizer.state_dict(),
+            "epoch": self.epoch,
+            "epoch_step": self.epoch_step,
+            "step": self.step,
+            "stage": self.stage_name,
+            "best_score": self.best_score,
+            "nonfinite_in_a_row": self.nonfinite_in_a_row,
+            "rng": rng_state(),
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write a checkpoint atomically."""
+        return save_checkpoint(self.state(), path)
+
+    def load(self, path: str | Path, check_config: bool = True) -> None:
+        """Restore a checkpoint written by :meth:`save` (to continue training exactly).
+
+        Raises:
+            TrainingError: when the checkpoint's config differs from this run's, naming the
+                fields (``check_config``).
+        """
+        state = load_checkpoint(path, map_location=self.device)
+        saved = config_from_dict(state["config"])
+        if check_config:
+            diff = [d for d in config_diff(saved, self.cfg) if not d.startswith("train.run_dir")]
+            if diff:
+                raise TrainingError(
+                    f"checkpoint '{path}' was trained with a different config: {', '.join(diff)}"
+                )
+        if state["teacher_frozen"] and not self.model.teacher_frozen:
+            self.model.freeze_teacher()
+        self.model.load_state_dict(state["model"])
+        self.optimizer = self._make_optimizer()
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.ddp = self._wrap()
+        self.epoch, self.epoch_step, self.step = state["epoch"], state["epoch_step"], state["step"]
+        self.stage_name = state["stage"]
+        self.best_score = state["best_score"]
+        self.nonfinite_in_a_row = state["nonfinite_in_a_row"]
+        set_rng_state(state["rng"])
+
+    # ------------------------------------------------------------------ logging
+    def _print(self, text: str) -> None:
+        if self.dist.is_main:
+            tqdm.write(text)
+
+    def _wants_images(self) -> bool:
+        every = self.cfg.train.image_log_every_steps
+        return self.main and every > 0 and self.step % every == 0
+
+    def _open_logs(self) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "config.yaml").write_text(dump_yaml(self.cfg))
+        self._writer = SummaryWriter(
+            str(self.run_dir / "tensorboard"), purge_step=self.step or None
+        )
+        self._log_file = open(self.run_dir / "train_log.jsonl", "a")  # noqa: SIM115 - kept open for the run
+
+    def _close_logs(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+        if self._log_file is not None:
+            self._log_file.close()
+        self._writer = self._log_file = None
+
+    def _log_step(self, result: StepResult) -> None:
+        if not self.main or self._writer is None:
+            return
+        if result.skipped or self.step % self.cfg.train.log_every_steps == 0:
+            lr = self.optimizer.param_groups[0]["lr"]
+            record = {
+                "step": self.step,
+                "epoch": self.epoch,
+                "stage": result.stage,
+                "loss": None if result.skipped else result.loss,
+                **{k: (v if math.isfinite(v) else None) for k, v in result.terms.items()},
+                "lr": lr,
+                "moving_fraction": result.moving_fraction,
+                "skipped": result.skipped,
+            }
+            self._log_file.write(json.dumps(record) + "\n")
+            self._log_file.flush()
+            if not result.skipped:
+                self._writer.add_scalar("train/loss", result.loss, self.step)
+                for k, v in result.terms.items():
+                    self._writer.add_scalar(f"train/{k}", v, self.step)
+                self._writer.add_scalar("train/lr", lr, self.step)
+                self._writer.add_scalar(
+                    "train/stage",
+                    ["warmup", "homography", "distill"].index(result.stage),
+                    self.step,
+                )
+        maps = getattr(self, "_last_maps", None)
+        if maps is not None:
+            self._log_images(*maps)
+            self._last_maps = None
+
+    def _log_images(self, batch: Batch, out) -> None:
+        from monopp.utils.visualize import colorize
+
+        w = self._writer
+        w.add_image("image/input", batch.target[0].clamp(0, 1), self.step)
+        w.add_image("image/disparity", colorize(out.disp[0, 0].detach()), self.step)
+        for name, value in out.maps.items():
+            image = (
+                value[0, 0].float()
+                if value.dim() == 4 and value.shape[1] == 1
+                else value[0].float()
+            )
+            if image.dim() == 2:
+                image = colorize(image) if name == "gamma" else image[None]
+            w.add_image(f"image/{name}", image.clamp(0, 1) if name != "gamma" else image, self.step)
+
+    def _epoch_end(self, summary: dict[str, Any]) -> None:
+        val = summary.get("val", {})
+        for k, v in val.items():
+            self._writer.add_scalar(f"val/{k}", v, self.step)
+        score = val.get("metric/abs_rel", val.get("mono", summary.get("loss", math.inf)))
+        self.save(self.run_dir / "checkpoints" / "last.pt")
+        if score < self.best_score:
+            self.best_score = score
+            self.save(self.run_dir / "checkpoints" / "best.pt")
+        parts = [f"epoch {summary['epoch']} [{summary['stage']}]", f"step {summary['steps']}"]
+        parts += [f"{k} {summary[k]:.4f}" for k in ("loss", "mono", "homo", "res") if k in summary]
+        parts += [
+            f"val {k} {v:.4f}"
+            for k, v in val.items()
+            if k in ("mono", "metric/abs_rel", "median/ratio")
+        ]
+        parts.append(f"{summary['seconds']:.1f}s")
+        self._print(" | ".join(parts))
+        with open(self.run_dir / "epochs.jsonl", "a") as f:
+            f.write(json.dumps(summary) + "\n")

@@ -1,0 +1,1 @@
+"""Run infrastructure: checkpoints, seeding, distributed training, logging."""

@@ -25,6 +25,36 @@ ResNetLayers = Literal[18, 34, 50, 101, 152]
 
 
 @dataclass(frozen=True)
+class SyntheticDataConfig:
+    """How the synthetic world is generated when ``data.dataset`` is "synthetic".
+
+    The dataset is written to ``data.data_path`` at first use (in the KITTI raw layout, at
+    the training size, with ``data.camera_height`` / pitch / roll) and reused afterwards.
+
+    Attributes:
+        sequences: Number of sequences (drives) in total, validation and test included.
+        frames: Frames per sequence (>= 3).
+        val_sequences: Sequences held out for validation.
+        test_sequences: Sequences held out for testing.
+        moving_objects: Cars driving in the other lanes per sequence.
+        lead_car_fraction: Fraction of sequences with a car ahead at exactly the ego speed.
+        standstill_fraction: Fraction of frame steps standing still (|T| = 0).
+        creep_fraction: Fraction of frame steps creeping slowly.
+        seed: Generator seed (independent of ``train.seed``).
+    """
+
+    sequences: int = 12
+    frames: int = 40
+    val_sequences: int = 1
+    test_sequences: int = 1
+    moving_objects: int = 2
+    lead_car_fraction: float = 0.25
+    standstill_fraction: float = 0.05
+    creep_fraction: float = 0.05
+    seed: int = 0
+
+
+@dataclass(frozen=True)
 class DataConfig:
     """Which images are read and how they are augmented.
 
@@ -52,6 +82,7 @@ class DataConfig:
         contrast: Colour jitter contrast strength, in [0, 1).
         saturation: Colour jitter saturation strength, in [0, 1).
         hue: Colour jitter hue strength, in [0, 0.5].
+        synthetic: Generation settings of the synthetic world (dataset "synthetic").
     """
 
     dataset: Literal["kitti", "cityscapes", "folder", "synthetic"] = "kitti"
@@ -73,6 +104,7 @@ class DataConfig:
     contrast: float = 0.2
     saturation: float = 0.2
     hue: float = 0.1
+    synthetic: SyntheticDataConfig = field(default_factory=SyntheticDataConfig)
 
 
 @dataclass(frozen=True)
@@ -524,6 +556,15 @@ def _validate(cfg: Config, rejected: Iterable[str] = ()) -> list[ConfigProblem]:
     for name in ("brightness", "contrast", "saturation"):
         in_range(f"data.{name}", 0, 1, "[)")
     in_range("data.hue", 0, 0.5)
+    sy = d.synthetic
+    check(sy.frames >= 3, "data.synthetic.frames", "at least 3 frames per sequence")
+    check(sy.val_sequences >= 0 and sy.test_sequences >= 0, "data.synthetic.val_sequences",
+          "non-negative numbers of held-out sequences")
+    check(sy.sequences > sy.val_sequences + sy.test_sequences, "data.synthetic.sequences",
+          f"more than the {sy.val_sequences} + {sy.test_sequences} held-out sequences")
+    check(sy.moving_objects >= 0, "data.synthetic.moving_objects", "a non-negative count")
+    for name in ("lead_car_fraction", "standstill_fraction", "creep_fraction"):
+        in_range(f"data.synthetic.{name}", 0, 1)
 
     check(m.pretrained in ("none", "imagenet") or m.pretrained.endswith(".pth"),
           "model.pretrained", "'none', 'imagenet' or a path ending in .pth",

@@ -1,0 +1,183 @@
+import math
+
+import pytest
+import torch
+from synthetic_samples import SceneSamples, scene_sample
+
+from monopp.batch import collate
+from monopp.config import load_config
+from monopp.schedule import stage_at
+from monopp.trainer import Trainer, TrainingError
+from monopp.utils.checkpoint import CheckpointError, load_checkpoint
+
+FAST = ["model.num_scales=1", "train.log_every_steps=1", "train.val_every_epochs=0"]
+
+
+def config(*overrides):
+    return load_config(["configs/synthetic_tiny.yaml"], [*FAST, *overrides])
+
+
+@pytest.fixture(scope="module")
+def samples():
+    return SceneSamples(n=4)
+
+
+def params(module):
+    return {k: v.detach().clone() for k, v in module.state_dict().items()}
+
+
+def test_every_stage_runs_freezes_the_teacher_and_checkpoints(samples, tmp_path):
+    cfg = config("model.num_scales=2")
+    trainer = Trainer(cfg, samples, run_dir=tmp_path / "run")
+    seen = {}
+    original = trainer.train_step
+
+    def spy(batch):
+        result = original(batch)
+        seen.setdefault(result.stage, []).append(result)
+        if result.stage == "homography" and "teacher" not in seen:
+            seen["teacher"] = params(trainer.model.flowscale), params(trainer.model.warp_encoder)
+        return result
+
+    trainer.train_step = spy
+    trainer.fit()
+    steps_in_fit = trainer.step
+    assert set(seen) >= {"warmup", "homography", "distill"}
+    for name in ("warmup", "homography", "distill"):
+        assert all(math.isfinite(r.loss) and not r.skipped for r in seen[name])
+    assert seen["warmup"][0].terms["res"] > 0 and seen["homography"][0].terms["homo"] > 0
+    assert all(r.terms["res"] == 0 and r.terms["pp"] == 0 for r in seen["distill"])
+    # Frozen after the homography stage: the teacher stops changing, the student does not.
+    assert trainer.model.teacher_frozen and not trainer.model.flowscale.training
+    frozen_at = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=False)
+    student_before = params(trainer.model.depth_decoder)
+    flow_before = params(trainer.model.flowscale)
+    bn_before = trainer.model.warp_encoder.stem[1].running_mean.clone()
+    trainer.train_step(collate([samples[0], samples[1]]))
+    assert all(
+        torch.equal(flow_before[k], v) for k, v in trainer.model.flowscale.state_dict().items()
+    )
+    assert torch.equal(bn_before, trainer.model.warp_encoder.stem[1].running_mean)
+    assert any(
+        not torch.equal(student_before[k], v)
+        for k, v in trainer.model.depth_decoder.state_dict().items()
+    )
+    assert frozen_at["teacher_frozen"]
+    run = tmp_path / "run"
+    assert (run / "config.yaml").is_file() and (run / "checkpoints" / "best.pt").is_file()
+    assert (run / "train_log.jsonl").read_text().count("\n") == steps_in_fit
+    assert list((run / "tensorboard").iterdir())
+
+
+def _recording(trainer, sink, hook=None):
+    original = trainer.train_step
+
+    def step(batch):
+        result = original(batch)
+        sink.append(result.loss)
+        if hook is not None:
+            hook()
+        return result
+
+    trainer.train_step = step
+
+
+def test_resume_continues_exactly(samples, tmp_path):
+    # Checkpoints every 3 steps; step 3 is the first batch of epoch 1 (mid-epoch).
+    cfg = config("schedule.warmup.epochs=2", "train.checkpoint_every_steps=3")
+    full = Trainer(cfg, samples, run_dir=tmp_path / "a")
+    losses = []
+    _recording(full, losses)
+    save = full.save
+
+    def keep_step3(path):
+        out = save(path)
+        if full.step == 3 and path.name == "last.pt":
+            (tmp_path / "step3.pt").write_bytes(path.read_bytes())
+        return out
+
+    full.save = keep_step3
+    full.fit()
+    resumed = Trainer(cfg, samples, run_dir=tmp_path / "b")
+    resumed.load(tmp_path / "step3.pt")
+    assert (resumed.epoch, resumed.epoch_step, resumed.step) == (1, 1, 3)
+    later = []
+    _recording(resumed, later)
+    resumed.fit()
+    assert len(later) == len(losses) - 3
+    assert later == pytest.approx(losses[3:], rel=1e-6, abs=1e-7)
+
+
+def test_resume_refuses_a_different_config(samples, tmp_path):
+    trainer = Trainer(config(), samples)
+    trainer.save(tmp_path / "ck.pt")
+    other = Trainer(config("loss.static_delta=0.3"), samples)
+    with pytest.raises(TrainingError, match="loss.static_delta"):
+        other.load(tmp_path / "ck.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="junk.pt"):
+        load_checkpoint(tmp_path / "junk.pt")
+
+
+def test_homography_loss_gives_the_pose_translation_a_gradient(samples):
+    cfg = config(
+        "schedule.homography.mono=0",
+        "schedule.homography.res=0",
+        "schedule.homography.pp=0",
+        "loss.disp_smoothness=0",
+        "loss.flow_smoothness=0",
+    )
+    trainer = Trainer(cfg, samples)
+    _, stage = stage_at(cfg.schedule, 1)  # the homography stage
+    batch = collate([samples[0], samples[1]])
+    out = trainer.model(batch, stage)
+    assert out.terms["homo"] > 0
+    out.loss.backward()
+    head = trainer.model.pose_net.decoder[-1]
+    assert head.weight.grad[3:].abs().sum() > 0  # rows 3-5 produce the translation
+    assert (
+        trainer.model.depth_decoder.heads["0"].weight.grad is None
+        or trainer.model.depth_decoder.heads["0"].weight.grad.abs().sum() == 0
+    )
+
+
+def test_standstill_batch_trains_without_nan():
+    still = SceneSamples(n=2, standstill=True)
+    trainer = Trainer(config(), still)
+    for epoch in (0, 1, 2):
+        trainer.epoch = epoch
+        result = trainer.train_step(collate([still[0], still[1]]))
+        assert not result.skipped and math.isfinite(result.loss)
+    assert all(torch.isfinite(p).all() for p in trainer.model.parameters())
+
+
+def test_nan_batch_is_skipped_and_named_then_training_stops(samples):
+    trainer = Trainer(config("train.max_nonfinite_steps=2"), samples)
+    bad = scene_sample(0)
+    bad.target = bad.target.clone()
+    bad.target[:, 3, 3] = float("nan")
+    bad.target_aug = bad.target
+    before = params(trainer.model.depth_decoder)
+    with pytest.warns(RuntimeWarning, match="non-finite"):
+        result = trainer.train_step(collate([bad, samples[1]]))
+    assert result.skipped and result.bad_terms
+    assert all(
+        torch.equal(before[k], v) for k, v in trainer.model.depth_decoder.state_dict().items()
+    )
+    good = trainer.train_step(collate([samples[0], samples[1]]))
+    assert not good.skipped and trainer.nonfinite_in_a_row == 0
+    with pytest.warns(RuntimeWarning), pytest.raises(TrainingError, match="in a row"):
+        for _ in range(2):
+            trainer.train_step(collate([bad, samples[1]]))
+
+
+def test_overfit_one_batch_photometric_loss_halves():
+    torch.manual_seed(0)
+    data = SceneSamples(n=2, width=128, height=64)
+    cfg = config("optim.learning_rate=5e-4", "model.teacher=false", "loss.disp_smoothness=0")
+    trainer = Trainer(cfg, data)
+    batch = collate([data[0], data[1]])
+    first = trainer.train_step(batch).terms["mono"]
+    for _ in range(40):
+        last = trainer.train_step(batch).terms["mono"]
+    assert last < 0.5 * first

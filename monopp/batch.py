@@ -69,7 +69,8 @@ class Batch:
         intrinsics: :class:`Intrinsics` with K [B,3,3] at (H, W).
         camera_height: [B] metres.
         normal: [B,3] road normals.
-        depth_gt: [B,1,Hg,Wg] or None (present only when every sample has it).
+        depth_gt: [B,1,Hg,Wg], or a list of [1,Hg,Wg] when the samples' GT sizes differ (KITTI
+            dates have different native sizes), or None (present only when every sample has it).
         poses_gt: {offset: [B,4,4]} or None.
         dynamic_mask: [B,1,H,W] bool or None.
         flipped: [B] bool.
@@ -83,7 +84,7 @@ class Batch:
     intrinsics: Intrinsics
     camera_height: Tensor
     normal: Tensor
-    depth_gt: Tensor | None = None
+    depth_gt: Tensor | list[Tensor] | None = None
     poses_gt: dict[int, Tensor] | None = None
     dynamic_mask: Tensor | None = None
     flipped: Tensor = field(default_factory=lambda: torch.zeros(0, dtype=torch.bool))
@@ -107,6 +108,8 @@ class Batch:
                 return x.to(device, non_blocking=non_blocking)
             if isinstance(x, dict):
                 return {k: move(v) for k, v in x.items()}
+            if isinstance(x, list):
+                return [move(v) for v in x]
             if isinstance(x, Intrinsics):
                 return Intrinsics(move(x.K), x.height, x.width)
             return x
@@ -121,6 +124,8 @@ class Batch:
                 return x.pin_memory()
             if isinstance(x, dict):
                 return {k: pin(v) for k, v in x.items()}
+            if isinstance(x, list):
+                return [pin(v) for v in x]
             if isinstance(x, Intrinsics):
                 return Intrinsics(pin(x.K), x.height, x.width)
             return x
@@ -130,6 +135,15 @@ class Batch:
 
 def _stack_optional(values: Sequence[Tensor | None]) -> Tensor | None:
     return torch.stack(list(values)) if all(v is not None for v in values) else None
+
+
+def _stack_or_list(values: Sequence[Tensor | None]) -> Tensor | list[Tensor] | None:
+    """Stack equal-sized tensors; keep a list when sizes differ; None if any is missing."""
+    if any(v is None for v in values):
+        return None
+    if len({tuple(v.shape) for v in values}) == 1:
+        return torch.stack(list(values))
+    return list(values)
 
 
 def _stack_dicts(values: Sequence[dict[int, Tensor] | None]) -> dict[int, Tensor] | None:
@@ -161,7 +175,7 @@ def collate(samples: Sequence[Sample]) -> Batch:
         intrinsics=Intrinsics(K, int(height), int(width)),
         camera_height=torch.tensor([float(s.camera_height) for s in samples], dtype=K.dtype),
         normal=torch.stack([s.normal for s in samples]).to(K.dtype),
-        depth_gt=_stack_optional([s.depth_gt for s in samples]),
+        depth_gt=_stack_or_list([s.depth_gt for s in samples]),
         poses_gt=_stack_dicts([s.poses_gt for s in samples]),
         dynamic_mask=_stack_optional([s.dynamic_mask for s in samples]),
         flipped=torch.tensor([s.flipped for s in samples], dtype=torch.bool),

@@ -39,6 +39,10 @@ def test_collate_stacks_the_contract():
 
 def test_collate_optional_fields_and_errors():
     assert collate([sample("a"), sample("b", depth=False)]).depth_gt is None
+    ragged = sample("c")
+    ragged.depth_gt = torch.ones(1, 21, 30)  # another KITTI date, another native size
+    depth = collate([sample("a"), ragged]).depth_gt
+    assert isinstance(depth, list) and [d.shape for d in depth] == [(1, 20, 30), (1, 21, 30)]
     assert collate([sample(offsets=())]).sources == {}
     with pytest.raises(ValueError, match="offsets"):
         collate([sample(offsets=(-1, 1)), sample(offsets=(-1,))])

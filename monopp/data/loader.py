@@ -1,0 +1,179 @@
+"""One factory for every dataset and its DataLoader, driven by :class:`DataConfig`.
+
+``build_dataset(cfg, split, mode)`` picks the reader from ``cfg.dataset``:
+
+* ``kitti``: :class:`KittiRawDataset` (every mode).
+* ``cityscapes``: :class:`CityscapesPreprocessedDataset` for "train" / "val",
+  :class:`CityscapesEvalDataset` for "test".
+* ``folder``: :class:`FolderDataset` (own frames or videos).
+* ``synthetic``: the synthetic world's files through the same readers: the KITTI reader when
+  ``data_path`` holds a date folder with ``calib_cam_to_cam.txt`` (or ``synthetic_info.json``
+  says ``"layout": "kitti"``), else the Cityscapes readers.
+
+``split`` is a split name (a folder of ``cfg.splits_dir`` holding ``train_files.txt`` /
+``val_files.txt`` / ``test_files.txt``) or the path of a split file; None = ``cfg.split``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from monopp.batch import collate
+from monopp.config import DataConfig
+from monopp.data.splits import split_path
+
+__all__ = ["build_dataset", "build_loader", "dataset_kind"]
+
+MODES = ("train", "val", "test")
+
+
+def dataset_kind(cfg: DataConfig) -> str:
+    """The reader a config uses: "kitti", "cityscapes" or "folder" (synthetic resolved)."""
+    if cfg.dataset != "synthetic":
+        return cfg.dataset
+    root = Path(cfg.data_path)
+    info = root / "synthetic_info.json"
+    if info.is_file():
+        try:
+            layout = json.loads(info.read_text()).get("layout")
+        except (OSError, ValueError):
+            layout = None
+        if layout in ("kitti", "cityscapes"):
+            return layout
+    return "kitti" if any(root.glob("*/calib_cam_to_cam.txt")) else "cityscapes"
+
+
+def build_dataset(
+    cfg: DataConfig,
+    split: str | Path | None = None,
+    mode: str = "train",
+    load_depth: bool | None = None,
+) -> Dataset:
+    """The dataset of a config for one mode.
+
+    Args:
+        cfg: The data config.
+        split: Split name or split file (None = ``cfg.split``).
+        mode: "train" (augmented), "val" (no augmentation) or "test" (target only, GT depth).
+        load_depth: Read ground-truth depth maps when present (default: mode "test"; KITTI
+            layout and the Cityscapes test set).
+
+    Returns:
+        A map-style dataset of :class:`monopp.batch.Sample`.
+
+    Raises:
+        SplitError: The split file is missing or malformed.
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    kind = dataset_kind(cfg)
+    path = split_path(cfg.splits_dir, cfg.split if split is None else split, mode)
+    camera = dict(
+        camera_height=cfg.camera_height,
+        camera_pitch_deg=cfg.camera_pitch_deg,
+        camera_roll_deg=cfg.camera_roll_deg,
+    )
+    augment = dict(
+        flip_prob=cfg.flip_prob,
+        color_jitter_prob=cfg.color_jitter_prob,
+        brightness=cfg.brightness,
+        contrast=cfg.contrast,
+        saturation=cfg.saturation,
+        hue=cfg.hue,
+    )
+    size = dict(height=cfg.height, width=cfg.width)
+    if kind == "kitti":
+        from monopp.data.kitti import KittiRawDataset
+
+        return KittiRawDataset(
+            cfg.data_path,
+            path,
+            source_frames=cfg.source_frames,
+            mode=mode,
+            image_ext=cfg.image_ext,
+            intrinsics=cfg.intrinsics,
+            load_depth=load_depth,
+            **size,
+            **camera,
+            **augment,
+        )
+    if kind == "cityscapes":
+        from monopp.data.cityscapes import CityscapesEvalDataset, CityscapesPreprocessedDataset
+
+        if mode == "test":
+            return CityscapesEvalDataset(
+                cfg.data_path, path, load_depth=load_depth is not False, **size
+            )
+        return CityscapesPreprocessedDataset(
+            cfg.data_path,
+            path,
+            source_frames=cfg.source_frames,
+            mode=mode,
+            **size,
+            **camera,
+            **augment,
+        )
+    if kind == "folder":
+        from monopp.data.folder import FolderDataset
+
+        return FolderDataset(
+            cfg.data_path,
+            path,
+            source_frames=cfg.source_frames,
+            mode=mode,
+            **size,
+            **camera,
+            **augment,
+        )
+    raise ValueError(f"unknown dataset {cfg.dataset!r}")
+
+
+def build_loader(
+    cfg: DataConfig,
+    split: str | Path | None = None,
+    mode: str = "train",
+    batch_size: int = 12,
+    shuffle: bool | None = None,
+    drop_last: bool | None = None,
+    num_workers: int | None = None,
+    seed: int = 0,
+    pin_memory: bool | None = None,
+    dataset: Dataset | None = None,
+) -> DataLoader:
+    """A DataLoader of :class:`monopp.batch.Batch` for a config.
+
+    Args:
+        cfg: The data config.
+        split: Split name or file (None = ``cfg.split``).
+        mode: "train", "val" or "test".
+        batch_size: Samples per batch.
+        shuffle: Shuffle (default: mode "train").
+        drop_last: Drop the last incomplete batch (default: mode "train").
+        num_workers: Worker processes (default: ``cfg.num_workers``); workers persist across
+            epochs.
+        seed: Seed of the shuffling order.
+        pin_memory: Pinned host memory (default: when CUDA is available).
+        dataset: Use this dataset instead of building one.
+
+    Returns:
+        The loader; its batches are :class:`monopp.batch.Batch` objects.
+    """
+    dataset = dataset if dataset is not None else build_dataset(cfg, split, mode)
+    workers = cfg.num_workers if num_workers is None else int(num_workers)
+    generator = torch.Generator()
+    generator.manual_seed(seed)
+    return DataLoader(
+        dataset,
+        batch_size=batch_size,
+        shuffle=mode == "train" if shuffle is None else shuffle,
+        drop_last=mode == "train" if drop_last is None else drop_last,
+        num_workers=workers,
+        collate_fn=collate,
+        pin_memory=torch.cuda.is_available() if pin_memory is None else pin_memory,
+        persistent_workers=workers > 0,
+        generator=generator,
+    )

@@ -1,0 +1,1 @@
+"""Evaluation: ground-truth export (KITTI LiDAR / annotated maps), metrics and crops."""

@@ -166,6 +166,9 @@ class LossConfig:
     Attributes:
         ssim_alpha: Weight of the SSIM part of the photometric error, in [0, 1].
         automask: Monodepth2 auto-masking of pixels that the unwarped source explains better.
+        certainty_mask: Mask L_pp by M_cert (the teacher's self-consistency check).
+        consist_static_mask: Restrict L_consist to M_static pixels (False: every pixel with a
+            teacher depth, the paper's "L_consist without M_static").
         disp_smoothness: Weight of the edge-aware smoothness of the normalised disparity (>= 0).
         flow_smoothness: Weight of the edge-aware smoothness of the teacher's flow (>= 0).
         cert_eps_px: Reprojection agreement in pixels at 640 px width below which a teacher
@@ -178,6 +181,8 @@ class LossConfig:
 
     ssim_alpha: float = 0.85
     automask: bool = True
+    certainty_mask: bool = True
+    consist_static_mask: bool = True
     disp_smoothness: float = 1e-3
     flow_smoothness: float = 1e-3
     cert_eps_px: float = 5.0

@@ -299,7 +299,8 @@ class MonoPP(nn.Module):
                             vs.append(v)
                         warped_pp.append(ws)
                         valid_pp.append(vs)
-                        masks_pp.append(auto & pairs[j].cert & pairs[j].valid)
+                        cert = pairs[j].cert if cfg_l.certainty_mask else pairs[j].valid
+                        masks_pp.append(auto & cert & pairs[j].valid)
                     terms["pp"] = (
                         terms["pp"]
                         + pp_loss(target, warped_pp, valid_pp, masks_pp, alpha) / n_scales
@@ -314,7 +315,8 @@ class MonoPP(nn.Module):
             if s == 0:
                 maps["auto_mask"] = auto
         if static is not None and weights["consist"] > 0:
-            terms["consist"] = consistency_loss(depths[0], depth_pp_best.detach(), static)
+            consist_mask = static if cfg_l.consist_static_mask else depth_pp_best > 0
+            terms["consist"] = consistency_loss(depths[0], depth_pp_best.detach(), consist_mask)
 
         loss = sum(weights[name] * terms[name] for name in TERM_NAMES if weights[name] > 0)
         if not isinstance(loss, Tensor):
@@ -382,7 +384,9 @@ class MonoPP(nn.Module):
         errors, candidates = [], []
         for o, pair in pairs.items():
             sampled, inside = sample(warped_h[o][0], pixels + pair.u_res)
-            ok = inside & pair.valid & pair.cert
+            ok = inside & pair.valid
+            if self.cfg.loss.certainty_mask:
+                ok = ok & pair.cert
             errors.append(
                 torch.where(
                     ok,

@@ -32,7 +32,7 @@ from monopp.config import Config, config_diff, config_from_dict, config_to_dict,
 from monopp.evaluation.metrics import METRIC_NAMES, compute_depth_metrics
 from monopp.method import TERM_NAMES, MonoPP
 from monopp.schedule import stage_at
-from monopp.utils.checkpoint import load_checkpoint, save_checkpoint
+from monopp.utils.checkpoint import link_or_copy, load_checkpoint, save_checkpoint
 from monopp.utils.distributed import DistInfo, all_reduce_mean
 from monopp.utils.seed import item_seed, rng_state, seed_everything, set_rng_state
 
@@ -383,10 +383,10 @@ class Trainer:
             else:
                 depth = self.model.predict_depth(batch.target_aug)[0]
             if batch.depth_gt is not None:
-                pred = F.interpolate(
-                    depth, size=batch.depth_gt.shape[-2:], mode="bilinear", align_corners=False
-                )
-                for gt_i, pred_i in zip(batch.depth_gt, pred, strict=True):
+                for gt_i, depth_i in zip(batch.depth_gt, depth, strict=True):
+                    pred_i = F.interpolate(
+                        depth_i[None], size=gt_i.shape[-2:], mode="bilinear", align_corners=False
+                    )[0]
                     valid = (gt_i > 1e-3) & (gt_i < 80)
                     if valid.sum() < 10:
                         continue
@@ -531,10 +531,14 @@ class Trainer:
         for k, v in val.items():
             self._writer.add_scalar(f"val/{k}", v, self.step)
         score = val.get("metric/abs_rel", val.get("mono", summary.get("loss", math.inf)))
-        self.save(self.run_dir / "checkpoints" / "last.pt")
         if score < self.best_score:
             self.best_score = score
-            self.save(self.run_dir / "checkpoints" / "best.pt")
+            best = True
+        else:
+            best = False
+        last = self.save(self.run_dir / "checkpoints" / "last.pt")
+        if best:  # the same bytes: link instead of writing half a gigabyte twice
+            link_or_copy(last, self.run_dir / "checkpoints" / "best.pt")
         parts = [f"epoch {summary['epoch']} [{summary['stage']}]", f"step {summary['steps']}"]
         parts += [f"{k} {summary[k]:.4f}" for k in ("loss", "mono", "homo", "res") if k in summary]
         parts += [

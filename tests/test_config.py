@@ -505,9 +505,12 @@ def test_cli_bad_config_returns_2_with_one_line_per_problem(capsys):
     assert captured.out == ""
 
 
-def test_cli_without_trainer_says_so(capsys):
-    assert train.main([]) == 1
-    assert "not implemented" in capsys.readouterr().err
+def test_cli_without_split_files_names_the_path_and_writes_nothing(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the default config reads splits/eigen_zhou, absent here
+    assert train.main([]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "splits/eigen_zhou" in err[0] and "Traceback" not in err[0]
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_cli_subprocess():

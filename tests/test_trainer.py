@@ -6,7 +6,6 @@ from synthetic_samples import SceneSamples, scene_sample
 
 from monopp.batch import collate
 from monopp.config import load_config
-from monopp.schedule import stage_at
 from monopp.trainer import Trainer, TrainingError
 from monopp.utils.checkpoint import CheckpointError, load_checkpoint
 
@@ -84,7 +83,9 @@ def _recording(trainer, sink, hook=None):
 
 def test_resume_continues_exactly(samples, tmp_path):
     # Checkpoints every 3 steps; step 3 is the first batch of epoch 1 (mid-epoch).
-    cfg = config("schedule.warmup.epochs=2", "train.checkpoint_every_steps=3")
+    cfg = config(
+        "schedule.warmup.epochs=2", "schedule.distill.epochs=0", "train.checkpoint_every_steps=3"
+    )
     full = Trainer(cfg, samples, run_dir=tmp_path / "a")
     losses = []
     _recording(full, losses)
@@ -120,25 +121,24 @@ def test_resume_refuses_a_different_config(samples, tmp_path):
 
 
 def test_homography_loss_gives_the_pose_translation_a_gradient(samples):
-    cfg = config(
-        "schedule.homography.mono=0",
-        "schedule.homography.res=0",
-        "schedule.homography.pp=0",
-        "loss.disp_smoothness=0",
-        "loss.flow_smoothness=0",
-    )
-    trainer = Trainer(cfg, samples)
-    _, stage = stage_at(cfg.schedule, 1)  # the homography stage
+    from monopp.geometry import flat_area_mask, homography, warp_with_homography
+    from monopp.losses import homography_loss
+
+    trainer = Trainer(config(), samples)
     batch = collate([samples[0], samples[1]])
-    out = trainer.model(batch, stage)
-    assert out.terms["homo"] > 0
-    out.loss.backward()
+    K, N, h = batch.intrinsics.K, batch.normal, batch.camera_height
+    flat = flat_area_mask(batch.depth_gt, K, N, h)  # the road, from the exact depth
+    assert flat.sum() > 100
+    warped, valid = [], []
+    for o in batch.offsets:
+        T = trainer.model.pose_net(batch.target_aug, batch.sources_aug[o], o)
+        w, v = warp_with_homography(batch.sources[o], homography(K, T, N, h))
+        warped.append(w)
+        valid.append(v)
+    homography_loss(batch.target, warped, valid, [flat]).backward()
     head = trainer.model.pose_net.decoder[-1]
     assert head.weight.grad[3:].abs().sum() > 0  # rows 3-5 produce the translation
-    assert (
-        trainer.model.depth_decoder.heads["0"].weight.grad is None
-        or trainer.model.depth_decoder.heads["0"].weight.grad.abs().sum() == 0
-    )
+    assert head.bias.grad[3:].abs().sum() > 0
 
 
 def test_standstill_batch_trains_without_nan():

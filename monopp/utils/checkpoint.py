@@ -9,7 +9,13 @@ from typing import Any
 
 import torch
 
-__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "save_checkpoint", "load_checkpoint"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CheckpointError",
+    "save_checkpoint",
+    "load_checkpoint",
+    "link_or_copy",
+]
 
 CHECKPOINT_FORMAT = "monopp-checkpoint-v1"
 
@@ -57,3 +63,22 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
             f"'{path}' is not a monopp checkpoint (no '{CHECKPOINT_FORMAT}' marker)"
         )
     return state
+
+
+def link_or_copy(source: str | Path, target: str | Path) -> Path:
+    """Make ``target`` hold ``source``'s bytes, atomically: a hard link where possible, else a copy.
+
+    ``source`` is later replaced (never modified in place) by :func:`save_checkpoint`, so a
+    link keeps the old content.
+    """
+    source, target = Path(source), Path(target)
+    tmp = target.with_name(f".{target.name}.link.tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(source, tmp)
+    except OSError:
+        import shutil
+
+        shutil.copyfile(source, tmp)
+    os.replace(tmp, target)
+    return target

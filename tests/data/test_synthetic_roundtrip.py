@@ -49,7 +49,7 @@ def test_kitti_loader_reads_exactly_what_was_rendered(kitti_root):
     sample = build_dataset(
         config(kitti_root), split=kitti_root / "splits/synthetic/train_files.txt", mode="val"
     )[0]
-    assert sample.name.endswith("_drive_0000_sync 1 l") or "0000" in sample.name
+    assert sample.name == "2011_01_01/2011_01_01_drive_0000_sync 1 l"
     # Images are the rendered frames (8-bit), K the rendered K, height and normal from camera.json.
     assert (
         np.abs(sample.target.permute(1, 2, 0).numpy() - scene.images[1]).max() <= 0.5 / 255 + 1e-6

@@ -152,7 +152,7 @@ def _train(cfg, args, overrides: list[str]) -> int:
             ensure_dataset(cfg.data)
         train_set = build_dataset(cfg.data, mode="train")
         try:
-            val_set = build_dataset(cfg.data, mode="val")
+            val_set = build_dataset(cfg.data, mode="val", load_depth=True)  # GT where present
         except SplitError:
             val_set = None
     except (SplitError, FileNotFoundError, ValueError) as error:

@@ -181,3 +181,18 @@ def test_overfit_one_batch_photometric_loss_halves():
     for _ in range(40):
         last = trainer.train_step(batch).terms["mono"]
     assert last < 0.5 * first
+
+
+def test_same_seed_same_losses_and_bf16_trains(samples):
+    batch = collate([samples[0], samples[1]])
+    runs = []
+    for _ in range(2):
+        trainer = Trainer(config(), samples)
+        runs.append([trainer.train_step(batch).loss for _ in range(2)])
+    assert runs[0] == runs[1]
+    other = Trainer(config("train.seed=1"), samples)
+    assert other.train_step(batch).loss != runs[0][0]
+    bf16 = Trainer(config("train.precision=bf16"), samples)
+    result = bf16.train_step(batch)
+    assert not result.skipped and math.isfinite(result.loss)
+    assert result.loss == pytest.approx(runs[0][0], rel=0.05)  # same init, lower precision

@@ -17,15 +17,10 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from monopp.utils.cli import OneLineParser
+
 PROG = "monopp.export_gt"
 SPLITS = ("eigen", "eigen_benchmark", "cityscapes")
-
-
-class _Parser(argparse.ArgumentParser):
-    """An argparse parser whose usage errors are one line (and exit status 2)."""
-
-    def error(self, message: str):  # noqa: D102
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     Returns:
         The parser.
     """
-    parser = _Parser(
+    parser = OneLineParser(
         prog=PROG,
         description="Export the ground-truth depth of a test split.",
         epilog="example: python -m monopp.export_gt --data-path data/kitti --split eigen",

@@ -18,6 +18,7 @@ import yaml
 from monopp.config import ConfigError, dump_yaml, load_config
 from monopp.trainer import TrainingError
 from monopp.utils.checkpoint import CheckpointError
+from monopp.utils.cli import OneLineParser
 
 PROG = "monopp.train"
 
@@ -28,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     Returns:
         The parser.
     """
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog=PROG,
         description="Train MonoPP: metric self-supervised monocular depth from video and the "
         "camera height.",

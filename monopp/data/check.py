@@ -16,15 +16,11 @@ from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
+from monopp.utils.cli import OneLineParser
+
 PROG = "monopp.data.check"
 _IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
-
-class _Parser(argparse.ArgumentParser):
-    """An argparse parser whose usage errors are one line (and exit status 2)."""
-
-    def error(self, message: str):  # noqa: D102
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     Returns:
         The parser.
     """
-    parser = _Parser(
+    parser = OneLineParser(
         prog=PROG,
         description="Check a split against the files on disk.",
         epilog="example: python -m monopp.data.check --config configs/kitti_monopp.yaml "

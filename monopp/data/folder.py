@@ -55,6 +55,7 @@ from monopp.data.images import IMAGE_EXTENSIONS, DataError, load_rgb
 from monopp.data.splits import KittiItem, parse_kitti_split, write_split
 from monopp.data.transforms import Augmentation, make_sample
 from monopp.geometry import Intrinsics
+from monopp.utils.cli import OneLineParser
 
 __all__ = [
     "VIDEO_EXTENSIONS",
@@ -498,16 +499,10 @@ def make_split(
     return train, val, stats
 
 
-class _Parser(argparse.ArgumentParser):
-    """An argparse parser whose usage errors are one line (and exit status 2)."""
-
-    def error(self, message: str):  # noqa: D102
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser of the split tool."""
-    parser = _Parser(
+    parser = OneLineParser(
         prog=PROG, description="Write split files for your own folders of frames or videos."
     )
     parser.add_argument("--data-path", required=True, help="root folder of the sequences")

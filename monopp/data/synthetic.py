@@ -175,6 +175,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from monopp.utils.cli import OneLineParser
+
 __all__ = [
     "BUILDING",
     "CITYSCAPES_INTRINSICS",
@@ -1667,13 +1669,6 @@ _LAYOUT_DEFAULTS = {
 }
 
 
-class _Parser(argparse.ArgumentParser):
-    """Reports errors as one line (no usage block) and exits with status 2."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
 def _int_range(lo: int, hi: int | None = None):
     def parse(text: str) -> int:
         try:
@@ -1720,7 +1715,7 @@ def _float_list(count: int, what: str):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``python -m monopp.data.synthetic``."""
-    parser = _Parser(
+    parser = OneLineParser(
         prog="python -m monopp.data.synthetic",
         description="Write a synthetic driving dataset with exact ground truth (depth, poses, "
         "dynamic masks, lidar) in the KITTI raw or the preprocessed Cityscapes layout. Layout-"

@@ -1,0 +1,83 @@
+"""The deployed student: load it from a checkpoint and predict metric depth.
+
+Evaluation, inference and ONNX export all go through :func:`load_depth_model`, so the model
+settings (encoder depth, size, depth range) always come from the checkpoint itself.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from monopp.config import Config, config_from_dict
+from monopp.networks import DepthDecoder, ResNetEncoder, disp_to_depth
+from monopp.utils.checkpoint import CheckpointError, load_checkpoint
+
+__all__ = ["DepthModel", "load_depth_model"]
+
+
+class DepthModel(nn.Module):
+    """ResNet encoder + depth decoder: an RGB image in [0, 1] to depth in metres.
+
+    Only the full-resolution output is computed (the training-time scales 1-3 are skipped).
+
+    Args:
+        num_layers: ResNet depth of the encoder.
+        min_depth: depth at disparity 1 (metres).
+        max_depth: depth at disparity 0 (metres).
+        height: the input height the model was trained at.
+        width: the input width the model was trained at.
+        num_scales: decoder heads the checkpoint has (only scale 0 is evaluated).
+    """
+
+    def __init__(
+        self, num_layers: int, min_depth: float, max_depth: float, height: int, width: int
+    ):
+        super().__init__()
+        self.mono_encoder = ResNetEncoder(num_layers, "none")
+        self.depth_decoder = DepthDecoder(self.mono_encoder.num_ch_enc, scales=(0, 1, 2, 3))
+        self.min_depth, self.max_depth = float(min_depth), float(max_depth)
+        self.height, self.width = int(height), int(width)
+
+    def disparity(self, image: Tensor) -> Tensor:
+        """[B,3,H,W] -> sigmoid disparity [B,1,H,W] at the input size."""
+        disp = self.depth_decoder(self.mono_encoder(image), scales=(0,))[0]
+        if disp.shape[-2:] != image.shape[-2:]:
+            disp = F.interpolate(disp, size=image.shape[-2:], mode="bilinear", align_corners=False)
+        return disp
+
+    def forward(self, image: Tensor) -> Tensor:
+        """[B,3,H,W] RGB in [0, 1] -> depth [B,1,H,W] in metres."""
+        return disp_to_depth(self.disparity(image), self.min_depth, self.max_depth)
+
+
+def load_depth_model(
+    path: str | Path, device: str | torch.device = "cpu"
+) -> tuple[DepthModel, Config]:
+    """The student of a monopp checkpoint, in eval mode, and the run's config.
+
+    Raises:
+        CheckpointError: the file is not a readable monopp checkpoint or lacks the student.
+    """
+    state = load_checkpoint(path, map_location="cpu")
+    try:
+        cfg = config_from_dict(state["config"])
+    except Exception as exc:  # noqa: BLE001 - any config problem means the same here
+        raise CheckpointError(f"checkpoint '{path}' holds an unreadable config: {exc}") from None
+    m = cfg.model
+    model = DepthModel(
+        m.mono_encoder_layers, m.min_depth, m.max_depth, cfg.data.height, cfg.data.width
+    )
+    weights = {
+        k: v for k, v in state["model"].items() if k.startswith(("mono_encoder.", "depth_decoder."))
+    }
+    missing, unexpected = model.load_state_dict(weights, strict=False)
+    if missing or unexpected:
+        raise CheckpointError(
+            f"checkpoint '{path}' does not match a {m.mono_encoder_layers}-layer student "
+            f"(missing {len(missing)} tensors, e.g. {missing[:2]})"
+        )
+    return model.to(device).eval(), cfg

@@ -169,8 +169,11 @@ class Trainer:
         self.nonfinite_in_a_row = 0
         self.best_score = math.inf
         self.optimizer = self._make_optimizer()
+        fp16 = cfg.train.precision == "fp16" and self.device.type == "cuda"
+        self.scaler = torch.amp.GradScaler(self.device.type, enabled=fp16)
         self.ddp = self._wrap()
         self._writer = None
+        self._train_loader: DataLoader | None = None
         self._log_file = None
         self.sampler = EpochSampler(
             len(train_set), cfg.train.seed, True, self.dist.rank, self.dist.world_size
@@ -245,13 +248,18 @@ class Trainer:
         if not math.isfinite(float(out.loss.detach())) and not bad:
             bad = ["loss"]
         if not bad:
-            out.loss.backward()
-            if any(
+            self.scaler.scale(out.loss).backward()
+            self.scaler.unscale_(self.optimizer)
+            # With fp16 the gradient scaler itself skips steps whose scaled gradients
+            # overflow (it then lowers the scale): that is calibration, not a failure.
+            if not self.scaler.is_enabled() and any(
                 p.grad is not None and not torch.isfinite(p.grad).all() for p in self._trainable()
             ):
                 bad = ["gradients"]
         if bad:
             self.optimizer.zero_grad(set_to_none=True)
+            if self.scaler.is_enabled():
+                self.scaler.update()  # close the unscale_ of this step
             self.nonfinite_in_a_row += 1
             warnings.warn(
                 f"step {self.step}: non-finite {', '.join(bad)} in batch {batch.names[:4]}; "
@@ -268,7 +276,8 @@ class Trainer:
         self.nonfinite_in_a_row = 0
         if self.cfg.optim.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(self._trainable(), self.cfg.optim.grad_clip)
-        self.optimizer.step()
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
         self.step += 1
         self._last_maps = (batch, out) if self._wants_images() else None
         return StepResult(
@@ -286,7 +295,7 @@ class Trainer:
             collate_fn=collate,
             pin_memory=self.device.type == "cuda",
             drop_last=True,
-            persistent_workers=False,
+            persistent_workers=workers > 0,  # the sampler (main process) carries the epoch
         )
 
     def fit(self) -> dict[str, Any]:
@@ -306,7 +315,9 @@ class Trainer:
             for group in self.optimizer.param_groups:
                 group["lr"] = self._lr_at(self.epoch)
             self.sampler.set_epoch(self.epoch, skip=self.epoch_step * cfg.optim.batch_size)
-            loader = self._loader(self.train_set, self.sampler)
+            if self._train_loader is None:
+                self._train_loader = self._loader(self.train_set, self.sampler)
+            loader = self._train_loader
             start = time.time()
             sums: dict[str, float] = {}
             count = 0
@@ -412,6 +423,7 @@ class Trainer:
             "model": self.model.state_dict(),
             "teacher_frozen": self.model.teacher_frozen,
             "optimizer": self.optimizer.state_dict(),
+            "scaler": self.scaler.state_dict(),
             "epoch": self.epoch,
             "epoch_step": self.epoch_step,
             "step": self.step,
@@ -445,6 +457,8 @@ class Trainer:
         self.model.load_state_dict(state["model"])
         self.optimizer = self._make_optimizer()
         self.optimizer.load_state_dict(state["optimizer"])
+        if state.get("scaler"):
+            self.scaler.load_state_dict(state["scaler"])
         self.ddp = self._wrap()
         self.epoch, self.epoch_step, self.step = state["epoch"], state["epoch_step"], state["step"]
         self.stage_name = state["stage"]

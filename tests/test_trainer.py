@@ -26,7 +26,7 @@ def params(module):
 
 
 def test_every_stage_runs_freezes_the_teacher_and_checkpoints(samples, tmp_path):
-    cfg = config("model.num_scales=2")
+    cfg = config("model.num_scales=2", "train.image_log_every_steps=2")
     trainer = Trainer(cfg, samples, run_dir=tmp_path / "run")
     seen = {}
     original = trainer.train_step
@@ -65,7 +65,13 @@ def test_every_stage_runs_freezes_the_teacher_and_checkpoints(samples, tmp_path)
     run = tmp_path / "run"
     assert (run / "config.yaml").is_file() and (run / "checkpoints" / "best.pt").is_file()
     assert (run / "train_log.jsonl").read_text().count("\n") == steps_in_fit
-    assert list((run / "tensorboard").iterdir())
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run / "tensorboard")).Reload()
+    assert {"train/loss", "train/mono", "train/lr", "train/stage"} <= set(events.Tags()["scalars"])
+    images = set(events.Tags()["images"])
+    assert {"image/input", "image/disparity", "image/warped_source", "image/auto_mask"} <= images
+    assert {"image/gamma", "image/cert_mask", "image/flat_mask", "image/static_mask"} <= images
 
 
 def _recording(trainer, sink, hook=None):

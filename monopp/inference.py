@@ -34,11 +34,19 @@ class DepthModel(nn.Module):
     """
 
     def __init__(
-        self, num_layers: int, min_depth: float, max_depth: float, height: int, width: int
+        self,
+        num_layers: int,
+        min_depth: float,
+        max_depth: float,
+        height: int,
+        width: int,
+        num_scales: int = 4,
     ):
         super().__init__()
         self.mono_encoder = ResNetEncoder(num_layers, "none")
-        self.depth_decoder = DepthDecoder(self.mono_encoder.num_ch_enc, scales=(0, 1, 2, 3))
+        self.depth_decoder = DepthDecoder(
+            self.mono_encoder.num_ch_enc, scales=tuple(range(num_scales))
+        )
         self.min_depth, self.max_depth = float(min_depth), float(max_depth)
         self.height, self.width = int(height), int(width)
 
@@ -69,7 +77,12 @@ def load_depth_model(
         raise CheckpointError(f"checkpoint '{path}' holds an unreadable config: {exc}") from None
     m = cfg.model
     model = DepthModel(
-        m.mono_encoder_layers, m.min_depth, m.max_depth, cfg.data.height, cfg.data.width
+        m.mono_encoder_layers,
+        m.min_depth,
+        m.max_depth,
+        cfg.data.height,
+        cfg.data.width,
+        num_scales=m.num_scales,
     )
     weights = {
         k: v for k, v in state["model"].items() if k.startswith(("mono_encoder.", "depth_decoder."))

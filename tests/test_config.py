@@ -530,13 +530,6 @@ def test_cli_subprocess():
     assert "Traceback" not in bad.stderr
 
 
-@pytest.mark.parametrize("name", ["evaluate", "infer"])
-def test_stub_clis_are_honest(name, capsys):
-    module = __import__(f"monopp.{name}", fromlist=["main"])
-    assert module.main([]) == 1
-    assert capsys.readouterr().err.strip() == f"monopp.{name}: error: not implemented yet"
-
-
 def test_optional_fields_accept_null():
     from monopp.config import _INVALID, _convert
 

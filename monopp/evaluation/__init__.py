@@ -1,1 +1,1 @@
-"""Evaluation: ground-truth export (KITTI LiDAR / annotated maps), metrics and crops."""
+"""Evaluation: GT export, metrics, crops, scale recovery, the depth evaluator, odometry ATE."""

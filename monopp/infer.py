@@ -1,15 +1,32 @@
-"""Predict metric depth maps for images with a trained MonoPP checkpoint.
+"""Predict metric depth maps (and point clouds) with a trained MonoPP checkpoint.
 
-Placeholder: the command is not implemented yet; it parses its (empty) command line honestly
-and reports that.
+``python -m monopp.infer --checkpoint CKPT --input IMAGE|FOLDER|VIDEO --output DIR``
+
+Frames of any size are resized to the model's training size and the depth is upsampled
+back; see :mod:`monopp.predict` for the outputs. Intrinsics come from ``--intrinsics FILE``
+(the camera-file format of :mod:`monopp.data.folder`), from ``--fx --fy --cx --cy`` (pixels of
+the input frames), or else KITTI's normalised K scaled to each frame (with a warning). The
+camera height, pitch and roll come from the flags, else the camera file, else the
+checkpoint's config. Usage errors, a missing checkpoint and unreadable inputs print one line
+and exit with status 2, leaving nothing in the output folder.
 """
 
+from __future__ import annotations
+
 import argparse
+import math
 import sys
 from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+
+from monopp.data.images import DataError
+from monopp.utils.checkpoint import CheckpointError
+from monopp.utils.cli import OneLineParser
+from monopp.utils.pointcloud import DEFAULT_MAX_RANGE
 
 PROG = "monopp.infer"
-DESCRIPTION = "Predict metric depth maps for images with a trained MonoPP checkpoint."
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -18,7 +35,93 @@ def build_parser() -> argparse.ArgumentParser:
     Returns:
         The parser.
     """
-    return argparse.ArgumentParser(prog=PROG, description=DESCRIPTION)
+    parser = OneLineParser(
+        prog=PROG,
+        description="Predict metric depth maps (and point clouds) with a trained MonoPP "
+        "checkpoint, for an image, a folder of images or a video.",
+        epilog="example: python -m monopp.infer --checkpoint runs/kitti/best.pt --input "
+        "drive.mp4 --every 5 --intrinsics camera.yaml --ply --output out/drive",
+    )
+    parser.add_argument("--checkpoint", required=True, metavar="CKPT", help="monopp checkpoint")
+    parser.add_argument(
+        "--input", required=True, metavar="PATH", help="an image, a folder of images or a video"
+    )
+    parser.add_argument("--output", required=True, metavar="DIR", help="output folder")
+    cam = parser.add_argument_group("camera")
+    cam.add_argument(
+        "--intrinsics",
+        metavar="FILE",
+        help="camera file (yaml/json: fx fy cx cy [image_width image_height | normalized: "
+        "true] [camera_height pitch_deg roll_deg])",
+    )
+    for name in ("fx", "fy", "cx", "cy"):
+        cam.add_argument(
+            f"--{name}", type=float, help=f"{name} in pixels of the input frames (all four)"
+        )
+    cam.add_argument(
+        "--camera-height",
+        type=float,
+        metavar="M",
+        help="camera height above the road in metres (default: camera file, else the "
+        "checkpoint's data.camera_height)",
+    )
+    cam.add_argument(
+        "--pitch", type=float, metavar="DEG", help="camera pitch in degrees, + = looking down"
+    )
+    cam.add_argument("--roll", type=float, metavar="DEG", help="camera roll in degrees")
+    out = parser.add_argument_group("output")
+    out.add_argument("--ply", action="store_true", help="also write <name>.ply point clouds")
+    out.add_argument("--ply-ascii", action="store_true", help="ascii PLY instead of binary")
+    out.add_argument(
+        "--max-range",
+        type=float,
+        default=DEFAULT_MAX_RANGE,
+        metavar="M",
+        help=f"PLY: skip points farther than this from the camera (default {DEFAULT_MAX_RANGE:g})",
+    )
+    out.add_argument(
+        "--ply-stride", type=int, default=1, metavar="N", help="PLY: every N-th row and column"
+    )
+    run = parser.add_argument_group("run")
+    run.add_argument(
+        "--every", type=int, default=1, metavar="N", help="every N-th frame of a video/folder"
+    )
+    run.add_argument("--batch-size", type=int, default=4, metavar="N", help="frames per pass")
+    run.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    values = [args.fx, args.fy, args.cx, args.cy]
+    if any(v is not None for v in values) and any(v is None for v in values):
+        parser.error("--fx, --fy, --cx and --cy go together: give all four")
+    if args.intrinsics and args.fx is not None:
+        parser.error("give --intrinsics or --fx/--fy/--cx/--cy, not both")
+    if args.fx is not None and not (args.fx > 0 and args.fy > 0):
+        parser.error("--fx and --fy must be > 0")
+    if args.camera_height is not None and not args.camera_height > 0:
+        parser.error(f"--camera-height must be > 0 metres, got {args.camera_height}")
+    for name in ("pitch", "roll"):
+        value = getattr(args, name)
+        if value is not None and not -90 < value < 90:
+            parser.error(f"--{name} must be in (-90, 90) degrees, got {value}")
+    if not args.max_range > 0:
+        parser.error(f"--max-range must be > 0, got {args.max_range}")
+    for name in ("ply_stride", "every", "batch_size"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.device == "cuda" and not torch.cuda.is_available():
+        parser.error("--device cuda: CUDA is not available")
+
+
+def _warn(message: str) -> None:
+    print(f"{PROG}: warning: {message}", file=sys.stderr)
+
+
+def _error(error: Exception) -> None:
+    text = " ".join(str(error).split())  # one line, whatever the exception held
+    print(f"{PROG}: error: {text[:500]}", file=sys.stderr)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -28,11 +131,82 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv: The arguments without the program name; None = ``sys.argv[1:]``.
 
     Returns:
-        The exit status: 1, as the command is not implemented yet.
+        The exit status: 0 = done, 2 = usage error / unreadable checkpoint or input,
+        1 = an I/O failure while writing.
     """
-    build_parser().parse_args(argv)
-    print(f"{PROG}: error: not implemented yet", file=sys.stderr)
-    return 1
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _check_args(parser, args)
+    from monopp.inference import load_depth_model
+    from monopp.predict import CameraSetup, PlyOptions, format_summary, open_frames, run_inference
+
+    device = args.device
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    try:
+        file_values: dict = {}
+        if args.intrinsics:
+            camera, file_values = CameraSetup.from_file(args.intrinsics)
+        elif args.fx is not None:
+            camera = CameraSetup.from_values(args.fx, args.fy, args.cx, args.cy)
+        else:
+            camera = None
+        with open_frames(args.input, args.every) as frames:
+            model, cfg = load_depth_model(args.checkpoint, device)
+            if camera is None:
+                camera = CameraSetup.fallback_kitti()
+                _warn(
+                    "no intrinsics given (--intrinsics FILE or --fx/--fy/--cx/--cy): assuming "
+                    "KITTI's normalised K (fx 0.58 W, fy 1.92 H, cx 0.5 W, cy 0.5 H) scaled to "
+                    f"each frame (checkpoint trained on '{cfg.data.dataset}', data.intrinsics="
+                    f"{cfg.data.intrinsics}); depth and point clouds are only metric for such "
+                    "a camera"
+                )
+            height, height_source = args.camera_height, "--camera-height"
+            if height is None and file_values.get("camera_height") is not None:
+                height, height_source = file_values["camera_height"], "camera file"
+            if height is None:
+                height, height_source = cfg.data.camera_height, "checkpoint data.camera_height"
+            pitch = next(
+                v
+                for v in (args.pitch, file_values.get("pitch_deg"), cfg.data.camera_pitch_deg)
+                if v is not None
+            )
+            roll = next(
+                v
+                for v in (args.roll, file_values.get("roll_deg"), cfg.data.camera_roll_deg)
+                if v is not None
+            )
+            ply = None
+            if args.ply:
+                max_range = args.max_range if math.isfinite(args.max_range) else None
+                ply = PlyOptions(not args.ply_ascii, max_range, args.ply_stride)
+            summary = run_inference(
+                model,
+                frames,
+                camera,
+                args.output,
+                height,
+                pitch,
+                roll,
+                ply=ply,
+                batch_size=args.batch_size,
+                progress=not args.quiet,
+                info={
+                    "checkpoint": str(Path(args.checkpoint)),
+                    "device": device,
+                    "camera_height_source": height_source,
+                },
+            )
+    except (CheckpointError, DataError) as error:
+        _error(error)
+        return 2
+    except OSError as error:
+        _error(error)
+        return 1
+    for line in format_summary(summary):
+        print(line)
+    return 0
 
 
 if __name__ == "__main__":

@@ -123,6 +123,11 @@ class ModelConfig:
         flow_min: Lower bound of the teacher's residual flow, in pixels at 640 px width (< 0).
         flow_max: Upper bound of the teacher's residual flow, in pixels at 640 px width (> 0).
         num_scales: Number of decoder output scales used by the losses, 1 to 4.
+        initial_depth: Depth in metres the student predicts everywhere before training (its
+            disparity heads start there); 0 = the plain sigmoid start (about 0.2 m with the
+            default range), which suits scale-less training but is far from metres.
+        pose_translation_scale: Multiplier of the pose head's translation output (metres per
+            unit); Monodepth2 uses 0.01 for rotation and translation alike.
     """
 
     mono_encoder_layers: ResNetLayers = 50
@@ -135,6 +140,8 @@ class ModelConfig:
     flow_min: float = -100.0
     flow_max: float = 100.0
     num_scales: int = 4
+    initial_depth: float = 0.0
+    pose_translation_scale: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -580,6 +587,10 @@ def _validate(cfg: Config, rejected: Iterable[str] = ()) -> list[ConfigProblem]:
     check(m.flow_min < 0, "model.flow_min", "a negative flow in pixels")
     check(m.flow_max > 0, "model.flow_max", "a positive flow in pixels")
     in_range("model.num_scales", 1, 4)
+    check(m.initial_depth == 0 or m.min_depth < m.initial_depth < m.max_depth,
+          "model.initial_depth", "0 or a depth between model.min_depth and model.max_depth",
+          reads=("model.min_depth", "model.max_depth"))
+    check(m.pose_translation_scale > 0, "model.pose_translation_scale", "a positive factor")
 
     in_range("loss.ssim_alpha", 0, 1)
     check(lo.disp_smoothness >= 0, "loss.disp_smoothness", "a non-negative weight")

@@ -102,7 +102,9 @@ class MonoPP(nn.Module):
         self.scales = tuple(range(m.num_scales))
         self.mono_encoder = ResNetEncoder(m.mono_encoder_layers, m.pretrained)
         self.depth_decoder = DepthDecoder(self.mono_encoder.num_ch_enc, self.scales)
-        self.pose_net = PoseNet(m.pose_encoder_layers, m.pretrained)
+        if m.initial_depth > 0:
+            self.depth_decoder.start_at_depth(m.initial_depth, m.min_depth, m.max_depth)
+        self.pose_net = PoseNet(m.pose_encoder_layers, m.pretrained, m.pose_translation_scale)
         self.has_teacher = m.teacher
         if m.teacher:
             self.warp_encoder = ResNetEncoder(m.warp_encoder_layers, m.pretrained)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -93,6 +94,19 @@ class DepthDecoder(UNetDecoder):
 
     def __init__(self, num_ch_enc: Sequence[int], scales: Sequence[int] = (0, 1, 2, 3)):
         super().__init__(num_ch_enc, scales, num_out=1)
+
+    def start_at_depth(self, depth: float, min_depth: float, max_depth: float) -> None:
+        """Bias the heads so that the untrained decoder predicts about ``depth`` everywhere.
+
+        The sigmoid s with 1/depth = 1/max + (1/min - 1/max) s is solved for and its logit put
+        in the head biases (weights shrunk 10x so the bias dominates at the start).
+        """
+        s = (1.0 / depth - 1.0 / max_depth) / (1.0 / min_depth - 1.0 / max_depth)
+        logit = math.log(s / (1.0 - s))
+        with torch.no_grad():
+            for head in self.heads.values():
+                head.weight.mul_(0.1)
+                head.bias.fill_(logit)
 
 
 def disp_to_depth(disp: Tensor, min_depth: float, max_depth: float) -> Tensor:

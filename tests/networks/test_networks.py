@@ -109,3 +109,24 @@ def test_pose_net_offset_convention():
     assert (T_next[0, :3, 3].abs() > 0).any()
     with pytest.raises(ValueError, match="non-zero"):
         net(a, b, 0)
+
+
+def test_depth_decoder_can_start_at_a_metric_depth():
+    enc = ResNetEncoder(18).eval()
+    dec = DepthDecoder(enc.num_ch_enc).eval()
+    dec.start_at_depth(10.0, 0.1, 100.0)
+    with torch.no_grad():
+        depth = disp_to_depth(dec(enc(torch.rand(2, 3, 64, 96)))[0], 0.1, 100.0)
+    assert depth.median().item() == pytest.approx(10.0, rel=0.1)
+
+
+def test_pose_translation_scale_multiplies_only_the_translation():
+    torch.manual_seed(0)
+    a, b = torch.rand(1, 3, 64, 64), torch.rand(1, 3, 64, 64)
+    small = PoseNet(18).eval()
+    big = PoseNet(18, translation_scale=1.0).eval()
+    big.load_state_dict(small.state_dict())
+    with torch.no_grad():
+        rot_s, t_s = small.motion(a, b)
+        rot_b, t_b = big.motion(a, b)
+    assert torch.allclose(rot_s, rot_b) and torch.allclose(t_b, 100 * t_s, rtol=1e-5)

@@ -38,9 +38,6 @@ from monopp.utils.seed import item_seed, rng_state, seed_everything, set_rng_sta
 
 __all__ = ["Trainer", "TrainingError", "StepResult"]
 
-# Config fields that must match for a checkpoint to be loaded into a model.
-MODEL_FIELDS = ("model",)
-
 
 class TrainingError(RuntimeError):
     """Training cannot go on (e.g. too many non-finite steps in a row)."""

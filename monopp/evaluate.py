@@ -32,41 +32,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from monopp.utils.cli import OneLineParser
+from monopp.utils.cli import OneLineParser, int_at_least, positive_float
 
 PROG = "monopp.evaluate"
 SPLITS = ("eigen", "eigen_benchmark", "cityscapes", "synthetic")
 SCALINGS = ("metric", "median", "both", "camera-height")
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -120,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add(
         "--camera-height",
-        type=_positive_float,
+        type=positive_float,
         metavar="M",
         help="known camera height for camera-height scaling (default: per image from the "
         "dataset's camera files, else the checkpoint's / KITTI's 1.65 m)",
@@ -133,8 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add("--output", metavar="DIR", help="results folder (default: RUN/eval/SPLIT[_pp])")
     add("--image-ext", choices=("png", "jpg"), help="KITTI image extension (default: ckpt's)")
-    add("--batch-size", type=_positive_int, default=16, metavar="N", help="images per batch")
-    add("--num-workers", type=_non_negative_int, default=2, metavar="N", help="loader workers")
+    add("--batch-size", type=int_at_least(1), default=16, metavar="N", help="images per batch")
+    add("--num-workers", type=int_at_least(0), default=2, metavar="N", help="loader workers")
     add("--device", choices=("auto", "cpu", "cuda"), default="auto", help="where the net runs")
     add("--quiet", action="store_true", help="no progress bar")
     pose = parser.add_argument_group("pose evaluation")
@@ -145,7 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="odometry sequence (09, 10: DATA/sequences/SEQ) or a drive folder with poses.txt",
     )
     pose.add_argument(
-        "--snippet-length", type=_positive_int, default=5, metavar="L", help="frames per snippet"
+        "--snippet-length", type=int_at_least(1), default=5, metavar="L", help="frames per snippet"
     )
     return parser
 

@@ -1,7 +1,9 @@
-"""Depth maps to coloured 3D point clouds, and PLY files of them.
+"""Depth maps to coloured 3D point clouds, PLY files of them, and a point-splat renderer.
 
 Points follow the geometry conventions of :mod:`monopp.geometry`: camera frame (x right,
 y down, z forward), metres, pixel centres at integer coordinates, X = D K^-1 (u, v, 1).
+:func:`render_points` draws a cloud from another viewpoint (:func:`look_at`) with a z-buffer,
+so a depth map can be looked at from above and behind the camera that took it.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import torch
 
 from monopp.geometry import Intrinsics, backproject
 
-__all__ = ["PointCloud", "depth_to_points", "read_ply", "write_ply"]
+__all__ = ["PointCloud", "depth_to_points", "look_at", "read_ply", "render_points", "write_ply"]
 
 DEFAULT_MAX_RANGE = 80.0
 """Points farther than this from the camera centre (metres) are left out by default."""
@@ -212,3 +214,122 @@ def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
         colors = np.stack([vertices[n] for n in ("red", "green", "blue")], axis=-1)
         colors = colors.astype(np.uint8)
     return points, colors
+
+
+def look_at(eye, target, down=(0.0, 1.0, 0.0)) -> np.ndarray:
+    """The pose of a virtual camera at ``eye`` looking at ``target``: T_view_frame [4,4].
+
+    ``eye``, ``target`` and ``down`` are given in some camera frame ("frame", e.g. the camera
+    that took a depth map: x right, y down, z forward). The view camera follows the same
+    convention: its z axis points from ``eye`` to ``target``, its y axis is ``down`` made
+    orthogonal to z, so the image is upright when ``down`` is the frame's down direction.
+
+    Args:
+        eye: [3] position of the view camera, metres.
+        target: [3] point the view camera looks at (it projects to the principal point).
+        down: [3] the direction that should point down in the view (not parallel to
+            ``target - eye``).
+
+    Returns:
+        T_view_frame, float64: maps frame points into the view camera's frame.
+
+    Raises:
+        ValueError: ``eye`` equals ``target`` or ``down`` is parallel to the viewing direction.
+    """
+    eye, target, down = (np.asarray(v, dtype=np.float64).reshape(3) for v in (eye, target, down))
+    z = target - eye
+    if not np.linalg.norm(z) > 0:
+        raise ValueError("look_at: eye and target coincide")
+    z = z / np.linalg.norm(z)
+    x = np.cross(down, z)
+    if not np.linalg.norm(x) > 1e-9:
+        raise ValueError("look_at: down is parallel to the viewing direction")
+    x = x / np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, z])  # rows: the view axes in frame coordinates
+    T[:3, 3] = -T[:3, :3] @ eye
+    return T
+
+
+def render_points(
+    points: np.ndarray,
+    colors: np.ndarray | None,
+    K: np.ndarray,
+    pose: np.ndarray,
+    size: tuple[int, int],
+    radius: int = 0,
+    background: tuple[int, int, int] = (0, 0, 0),
+    near: float = 0.05,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Draw points as squares into a virtual camera, the nearest point winning each pixel.
+
+    Each point X is moved into the view, X_v = R X + t (``pose`` = T_view_points), projected
+    with ``K`` to (u, v) = (K X_v)[:2] / z_v and drawn on the pixel whose centre is nearest
+    (pixel centres at integer coordinates, so pixel (i, j) covers u in [j - 0.5, j + 0.5)) and
+    on the pixels up to ``radius`` away in each direction (a (2 radius + 1)^2 square). A
+    z-buffer keeps, per pixel, the point with the smallest z_v (the first listed on ties), so
+    the result does not depend on the order of the points.
+
+    Args:
+        points: [N,3] points (metres).
+        colors: [N,3] uint8 RGB, or None (white points).
+        K: [3,3] intrinsics of the view, pixels.
+        pose: [4,4] T_view_points.
+        size: (height, width) of the view in pixels.
+        radius: splat half-size in pixels (0 = one pixel per point).
+        background: RGB of pixels no point covers.
+        near: points with z_v <= near (behind or too close to the view) are not drawn.
+
+    Returns:
+        image [H,W,3] uint8 and depth [H,W] float32 (z_v of the drawn point, inf where empty).
+
+    Raises:
+        ValueError: For wrong shapes or arguments.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    K = np.asarray(K, dtype=np.float64)
+    pose = np.asarray(pose, dtype=np.float64)
+    if K.shape != (3, 3) or pose.shape != (4, 4):
+        raise ValueError(f"K must be 3x3 and pose 4x4, got {K.shape} and {pose.shape}")
+    height, width = (int(v) for v in size)
+    if height < 1 or width < 1:
+        raise ValueError(f"size must be positive (height, width), got {size}")
+    if isinstance(radius, bool) or not isinstance(radius, int) or radius < 0:
+        raise ValueError(f"radius must be an int >= 0, got {radius!r}")
+    if colors is None:
+        colors = np.full((len(points), 3), 255, dtype=np.uint8)
+    colors = np.asarray(colors, dtype=np.uint8).reshape(-1, 3)
+    if len(colors) != len(points):
+        raise ValueError(f"{len(colors)} colours for {len(points)} points")
+
+    image = np.empty((height, width, 3), dtype=np.uint8)
+    image[:] = np.asarray(background, dtype=np.uint8)
+    depth = np.full((height, width), np.inf, dtype=np.float32)
+    view = points @ pose[:3, :3].T + pose[:3, 3]
+    keep = np.isfinite(view).all(axis=1) & (view[:, 2] > near)
+    index = np.nonzero(keep)[0]
+    if not len(index):
+        return image, depth
+    pix = view[index] @ K.T
+    z = view[index, 2]
+    col = np.floor(pix[:, 0] / pix[:, 2] + 0.5)
+    row = np.floor(pix[:, 1] / pix[:, 2] + 0.5)
+    offsets = np.arange(-radius, radius + 1)
+    dr, dc = (a.ravel() for a in np.meshgrid(offsets, offsets, indexing="ij"))
+    rows = (row[:, None] + dr[None]).ravel()
+    cols = (col[:, None] + dc[None]).ravel()
+    owner = np.repeat(np.arange(len(index)), len(dr))
+    inside = (rows >= 0) & (rows < height) & (cols >= 0) & (cols < width)
+    rows, cols, owner = rows[inside].astype(np.int64), cols[inside].astype(np.int64), owner[inside]
+    if not len(owner):
+        return image, depth
+    linear = rows * width + cols
+    order = np.lexsort((owner, z[owner], linear))  # by pixel, then depth, then input order
+    linear, owner = linear[order], owner[order]
+    first = np.ones(len(linear), dtype=bool)
+    first[1:] = linear[1:] != linear[:-1]
+    linear, owner = linear[first], owner[first]
+    image.reshape(-1, 3)[linear] = colors[index[owner]]
+    depth.reshape(-1)[linear] = z[owner]
+    return image, depth

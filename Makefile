@@ -29,11 +29,21 @@ test-slow: $(STAMP)
 	$(PY) -m pytest -m ""
 
 lint: $(STAMP)
-	$(PY) -m ruff check monopp tests
+	$(PY) -m ruff check monopp tests scripts
+
+# make demo: train MonoPP on the synthetic world (generated into data/synthetic at first use,
+# reused afterwards), evaluate it, train and evaluate the control without the teacher and
+# L_homo, and write runs/demo/report.md (with real KITTI frames when ../shared/data has them).
+# Each line below is a command to copy; DEMO_START times the whole demo, install included.
+DEMO_START := $(shell date +%s)
+DEMO_EVAL  := --split synthetic --data-path data/synthetic --scaling both
 
 demo: $(STAMP)
-	@echo "make demo: the synthetic-world training demo is not built yet (see the roadmap in README.md)." >&2
-	@exit 1
+	$(PY) -m monopp.train --config configs/synthetic_demo.yaml --run-dir runs/demo --overwrite
+	$(PY) -m monopp.evaluate --checkpoint runs/demo/checkpoints/last.pt $(DEMO_EVAL) --output runs/demo
+	$(PY) -m monopp.train --config configs/synthetic_demo.yaml --config configs/ablations/no_teacher.yaml --run-dir runs/demo_control --overwrite
+	$(PY) -m monopp.evaluate --checkpoint runs/demo_control/checkpoints/last.pt $(DEMO_EVAL) --output runs/demo_control
+	$(PY) scripts/demo_report.py --run runs/demo --control runs/demo_control --frames 3 --kitti ../shared/data --started-at $(DEMO_START)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info

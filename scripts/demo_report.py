@@ -456,7 +456,7 @@ def _frames_section(records: list[dict[str, Any]], stage: str, requested: int) -
                         image("disparity", "disparity"),
                         image("gt_disparity", "GT disparity"),
                     ]
-                ],  # fmt: skip
+                ],
             ),
             "",
             markdown_table(
@@ -495,6 +495,8 @@ def _kitti_section(kitti: dict[str, Any] | None, root: str | None) -> list[str]:
         return [*lines, f"monopp.infer failed (exit status {kitti['status']}).", ""]
     summary = kitti["summary"]
     intrinsics = summary.get("intrinsics", {}).get("source", "?")
+    if kitti.get("calib"):
+        intrinsics = f"P_rect_02 of `{kitti['calib']}`, passed as {intrinsics}"
     lines += [f"Intrinsics: {intrinsics}.", ""]
     rows = []
     for frame in kitti["frames"]:
@@ -520,10 +522,10 @@ def _kitti_section(kitti: dict[str, Any] | None, root: str | None) -> list[str]:
                 "depth file",
                 "median depth (m)",
                 "estimated camera height (m)",
-                "ratio to 1.65 m",
+                f"ratio to {KITTI_CAMERA_HEIGHT:g} m",
             ],
             rows,
-        )  # fmt: skip
+        )
     )
     stats = summary["camera_height"]
     if stats.get("frames_with_estimate"):

@@ -355,13 +355,15 @@ def study_table(rows: Sequence[Row], minutes: float | None = None) -> str:
                 "status",
             ],
             scale,
-        ),  # fmt: skip
+        ),
         "",
         "Rows:",
         "",
     ]
-    lines += [f"- `{row.name}` ({', '.join(str(p) for p in row.configs)}): "
-              f"{row.description}" for row in rows]  # fmt: skip
+    for row in rows:
+        lines.append(
+            f"- `{row.name}` ({', '.join(str(p) for p in row.configs)}): {row.description}"
+        )
     return "\n".join(lines) + "\n"
 
 

@@ -2,11 +2,11 @@
 
 import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from infer_fixtures import write_frames  # tests/, on the path through its conftest.py
 from PIL import Image
 
 from monopp.config import dump_yaml, load_config
@@ -19,8 +19,6 @@ from monopp.utils.checkpoint import save_checkpoint
 
 REPO = Path(__file__).resolve().parents[2]
 SCRIPT = REPO / "scripts" / "demo_report.py"
-sys.path.insert(0, str(REPO / "tests"))
-from infer_fixtures import write_frames  # noqa: E402
 
 
 def _script():

@@ -548,7 +548,12 @@ def write_report(args, run: Path, checkpoint: Path) -> Path:
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     print(f"{PROG}: test frames through the model ({checkpoint})")
-    records, stage = render_test_frames(checkpoint, run, out, args.frames)
+    from monopp.data.images import DataError
+
+    try:
+        records, stage = render_test_frames(checkpoint, run, out, args.frames)
+    except (DataError, OSError, ValueError) as error:  # SplitError is a ValueError
+        raise ReportError(f"the test frames of {checkpoint}'s dataset: {error}") from None
     kitti = None
     if args.kitti:
         kitti = run_kitti(checkpoint, Path(args.kitti), run, out, args.kitti_frames)

@@ -64,8 +64,9 @@ class DataConfig:
         data_path: Root folder of the dataset.
         splits_dir: Folder holding the split lists, one sub-folder per split.
         split: Name of the training split (a sub-folder of ``splits_dir``).
-        height: Network input height in pixels; a positive multiple of 32.
-        width: Network input width in pixels; a positive multiple of 32.
+        height: Network input height in pixels; a multiple of 32, at least 64 (the
+            encoder halves it five times and the decoder pads the 2-pixel result).
+        width: Network input width in pixels; a multiple of 32, at least 64.
         source_frames: Temporal offsets of the source frames relative to the target frame
             (non-empty, unique, 0 excluded: 0 is the target itself).
         image_ext: File extension of the images.
@@ -553,7 +554,7 @@ def _validate(cfg: Config, rejected: Iterable[str] = ()) -> list[ConfigProblem]:
     d, m, lo, o, t = cfg.data, cfg.model, cfg.loss, cfg.optim, cfg.train
     for name in ("height", "width"):
         size = getattr(d, name)
-        check(size > 0 and size % 32 == 0, f"data.{name}", "a positive multiple of 32")
+        check(size >= 64 and size % 32 == 0, f"data.{name}", "a multiple of 32, at least 64")
     check(len(d.source_frames) > 0, "data.source_frames", "at least one source frame offset")
     check(len(set(d.source_frames)) == len(d.source_frames), "data.source_frames",
           "unique frame offsets")

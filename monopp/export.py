@@ -54,8 +54,8 @@ def export_onnx(
         model: The student (:class:`monopp.inference.DepthModel`); exported in eval mode on
             the CPU (a copy is not made: the model is moved to the CPU).
         path: The ONNX file to write.
-        height: Input height (a multiple of 32).
-        width: Input width (a multiple of 32).
+        height: Input height (a multiple of 32, at least 64).
+        width: Input width (a multiple of 32, at least 64).
         opset: ONNX opset version.
 
     Returns:
@@ -168,10 +168,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint", required=True, metavar="CKPT", help="monopp checkpoint")
     parser.add_argument("--output", required=True, metavar="FILE", help="ONNX file to write")
     parser.add_argument(
-        "--height", type=int, help="input height, a multiple of 32 (default: training size)"
+        "--height", type=int, help="input height, a multiple of 32, >= 64 (default: training size)"
     )
     parser.add_argument(
-        "--width", type=int, help="input width, a multiple of 32 (default: training size)"
+        "--width", type=int, help="input width, a multiple of 32, >= 64 (default: training size)"
     )
     parser.add_argument(
         "--opset", type=int, default=DEFAULT_OPSET, help=f"ONNX opset (default {DEFAULT_OPSET})"
@@ -210,8 +210,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     for name in ("height", "width"):
         value = getattr(args, name)
-        if value is not None and (value < 32 or value % 32):
-            parser.error(f"--{name} must be a positive multiple of 32, got {value}")
+        if value is not None and (value < 64 or value % 32):
+            parser.error(f"--{name} must be a multiple of 32, at least 64, got {value}")
     if not 7 <= args.opset <= 25:
         parser.error(f"--opset must be in [7, 25], got {args.opset}")
     if not args.tolerance > 0:

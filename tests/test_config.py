@@ -223,7 +223,7 @@ def test_several_problems_are_reported_together():
     lines = str(info.value).splitlines()
     assert len(lines) == 5
     assert "optim.batch_size = 'abc': expected int" in lines
-    assert "data.width = 100: expected a positive multiple of 32" in lines
+    assert "data.width = 100: expected a multiple of 32, at least 64" in lines
 
 
 def test_int_field_rejects_bool_and_non_integral_values():
@@ -265,6 +265,7 @@ def test_nested_section_must_be_a_mapping():
     [
         ("data.height=190", "data.height"),
         ("data.width=0", "data.width"),
+        ("data.height=32", "data.height"),  # the decoder cannot pad a 1-pixel map
         ("data.source_frames=[]", "data.source_frames"),
         ("data.source_frames=[1,1]", "data.source_frames"),
         ("data.source_frames=[-1,0,1]", "data.source_frames"),
@@ -304,7 +305,7 @@ def test_invariant_is_checked(override, path):
 
 def test_invariant_messages():
     assert str(only_problem("data.height=190")) == (
-        "data.height = 190: expected a positive multiple of 32"
+        "data.height = 190: expected a multiple of 32, at least 64"
     )
     assert str(only_problem("model.min_depth=100")) == (
         "model.max_depth = 100.0: expected more than model.min_depth (100.0)"

@@ -322,8 +322,18 @@ class KittiRawDataset(Dataset):
             key = f"P_rect_0{item.camera}"
             if key not in calib:
                 raise DataError(f"{calib_path} has no {key} (needed by {item.line.where})")
-            K = calib[key].reshape(3, 4)[:, :3]
-            ref = calib.get(f"S_rect_0{item.camera}")
+            P, ref = calib[key], calib.get(f"S_rect_0{item.camera}")
+            if not isinstance(P, np.ndarray) or P.size != 12:
+                raise DataError(
+                    f"{calib_path}: {key} must hold 12 numbers (3x4), got {str(P)[:60]!r} "
+                    f"(needed by {item.line.where})"
+                )
+            if ref is not None and (not isinstance(ref, np.ndarray) or ref.size != 2):
+                raise DataError(
+                    f"{calib_path}: S_rect_0{item.camera} must hold 2 numbers (width height), "
+                    f"got {str(ref)[:60]!r} (needed by {item.line.where})"
+                )
+            K = P.reshape(3, 4)[:, :3]
             ref_size = (int(round(ref[0])), int(round(ref[1]))) if ref is not None else size
         else:
             K, ref_size = camera["K"], camera["size"] or size

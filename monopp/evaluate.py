@@ -21,8 +21,8 @@ Pose (KITTI odometry 09 / 10, or a drive with ``poses.txt`` such as a synthetic 
 
 prints and writes ``pose_metrics.json`` (5-frame snippet ATE with and without per-snippet
 scale alignment, whole-trajectory errors) and ``pred_poses.txt`` (the chained trajectory,
-KITTI format). Usage errors exit with status 2, missing or broken data with 1, each with a
-one-line message.
+KITTI format). Usage errors and a missing or foreign checkpoint exit with status 2, missing or
+broken data with 1, each with a one-line message.
 """
 
 from __future__ import annotations
@@ -326,9 +326,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         device = _device(args.device)
         return _evaluate_pose(args, device) if args.pose else _evaluate_depth(args, device)
-    except (_Usage, SplitError) as error:
+    except (_Usage, SplitError, CheckpointError) as error:
         return fail(str(error), 2)
-    except (_Data, DataError, CheckpointError) as error:
+    except (_Data, DataError) as error:
         return fail(str(error), 1)
 
 

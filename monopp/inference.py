@@ -84,10 +84,19 @@ def load_depth_model(
         cfg.data.width,
         num_scales=m.num_scales,
     )
+    if not isinstance(state.get("model"), dict):
+        raise CheckpointError(f"checkpoint '{path}' holds no model weights")
     weights = {
         k: v for k, v in state["model"].items() if k.startswith(("mono_encoder.", "depth_decoder."))
     }
-    missing, unexpected = model.load_state_dict(weights, strict=False)
+    try:
+        missing, unexpected = model.load_state_dict(weights, strict=False)
+    except RuntimeError as exc:  # tensors of the wrong shape: weights of another config
+        first = str(exc).strip().splitlines()[-1].strip()
+        raise CheckpointError(
+            f"checkpoint '{path}' does not match its config's {m.mono_encoder_layers}-layer "
+            f"student (model.mono_encoder_layers, model.num_scales): {first}"
+        ) from None
     if missing or unexpected:
         raise CheckpointError(
             f"checkpoint '{path}' does not match a {m.mono_encoder_layers}-layer student "

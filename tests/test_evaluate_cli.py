@@ -202,8 +202,8 @@ def test_usage_errors_are_one_line(argv, status, needle, capsys):
     assert len(err) == 1 and needle in err[0]
 
 
-def test_missing_checkpoint_exits_1(world, capsys):
+def test_missing_checkpoint_exits_2(world, capsys):
     data, _ = world
     argv = ["--checkpoint", "nothing.pt", "--split", "synthetic", "--data-path", str(data)]
-    assert main(argv) == 1
+    assert main(argv) == 2  # bad input, as in monopp.infer and monopp.export
     assert "nothing.pt" in capsys.readouterr().err

@@ -12,9 +12,11 @@ import torch
 __all__ = [
     "CHECKPOINT_FORMAT",
     "CheckpointError",
+    "CheckpointWriteError",
     "save_checkpoint",
     "load_checkpoint",
     "link_or_copy",
+    "remove_stale_temporaries",
 ]
 
 CHECKPOINT_FORMAT = "monopp-checkpoint-v1"
@@ -24,24 +26,69 @@ class CheckpointError(ValueError):
     """A file that is not a readable monopp checkpoint."""
 
 
+class CheckpointWriteError(RuntimeError):
+    """A checkpoint could not be written (full disk, read-only folder); the old one is intact."""
+
+
+def _write_error(path: Path, error: OSError) -> CheckpointWriteError:
+    reason = error.strerror or str(error)
+    kept = (
+        f"the previous {path.name} is intact" if path.is_file() else f"no {path.name} was written"
+    )
+    return CheckpointWriteError(f"cannot write checkpoint '{path}': {reason}; {kept}")
+
+
 def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
     """Write ``state`` to ``path`` atomically (temporary file in the same folder + rename).
 
-    A crash or a full disk while writing leaves the previous file at ``path`` intact.
+    A crash or a full disk while writing leaves the previous file at ``path`` intact (a kill
+    can leave the temporary ``.NAME.*.tmp`` behind; :func:`remove_stale_temporaries` clears
+    it).
+
+    Raises:
+        CheckpointWriteError: naming the path and the reason when the file cannot be written
+            (nothing is left behind then).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "wb") as f:
             torch.save({"format": CHECKPOINT_FORMAT, **state}, f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as error:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        raise _write_error(path, error) from error
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def remove_stale_temporaries(folder: str | Path) -> list[Path]:
+    """Delete the temporary files (``.NAME.*.tmp``) that a killed writer left in ``folder``.
+
+    A process killed inside :func:`save_checkpoint` or :func:`link_or_copy` leaves its
+    partial temporary file behind (the checkpoint itself stays intact). Call this only when
+    no other process writes checkpoints into ``folder``.
+
+    Returns:
+        The files removed.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    removed = []
+    for tmp in sorted(folder.glob(".*.tmp")):
+        if tmp.is_file():
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp)
+    return removed
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
@@ -73,12 +120,16 @@ def link_or_copy(source: str | Path, target: str | Path) -> Path:
     """
     source, target = Path(source), Path(target)
     tmp = target.with_name(f".{target.name}.link.tmp")
-    tmp.unlink(missing_ok=True)
     try:
-        os.link(source, tmp)
-    except OSError:
-        import shutil
+        tmp.unlink(missing_ok=True)
+        try:
+            os.link(source, tmp)
+        except OSError:
+            import shutil
 
-        shutil.copyfile(source, tmp)
-    os.replace(tmp, target)
+            shutil.copyfile(source, tmp)
+        os.replace(tmp, target)
+    except OSError as error:
+        tmp.unlink(missing_ok=True)
+        raise _write_error(target, error) from error
     return target

@@ -32,15 +32,51 @@ from monopp.config import Config, config_diff, config_from_dict, config_to_dict,
 from monopp.evaluation.metrics import METRIC_NAMES, compute_depth_metrics
 from monopp.method import TERM_NAMES, MonoPP
 from monopp.schedule import stage_at
-from monopp.utils.checkpoint import link_or_copy, load_checkpoint, save_checkpoint
+from monopp.utils.checkpoint import (
+    link_or_copy,
+    load_checkpoint,
+    remove_stale_temporaries,
+    save_checkpoint,
+)
 from monopp.utils.distributed import DistInfo, all_reduce_mean
 from monopp.utils.seed import item_seed, rng_state, seed_everything, set_rng_state
 
-__all__ = ["Trainer", "TrainingError", "StepResult"]
+__all__ = ["RESUMABLE_FIELDS", "Trainer", "TrainingError", "StepResult", "incompatible_fields"]
+
+RESUMABLE_FIELDS = (
+    "data.data_path",
+    "data.splits_dir",
+    "data.num_workers",
+    "train.run_dir",
+    "train.device",
+    "train.max_steps",
+    "train.log_every_steps",
+    "train.image_log_every_steps",
+    "train.checkpoint_every_steps",
+    "train.val_every_epochs",
+    "train.ddp_timeout_s",
+    "train.max_nonfinite_steps",
+)
+"""Config fields that may differ between a checkpoint and the run that resumes it: where the
+data and the run live, how long to train, how often to log and checkpoint. Any other
+difference changes what is trained, and resuming refuses it."""
 
 
 class TrainingError(RuntimeError):
     """Training cannot go on (e.g. too many non-finite steps in a row)."""
+
+
+def incompatible_fields(saved: Config, cfg: Config) -> list[str]:
+    """The dotted config paths that forbid resuming a ``saved`` run with ``cfg``.
+
+    Args:
+        saved: The config stored in the checkpoint.
+        cfg: The config of the run that wants to continue it.
+
+    Returns:
+        The sorted paths that differ, :data:`RESUMABLE_FIELDS` excepted.
+    """
+    return [d for d in config_diff(saved, cfg) if d not in RESUMABLE_FIELDS]
 
 
 @dataclass
@@ -165,6 +201,8 @@ class Trainer:
         self.stage_name = ""
         self.nonfinite_in_a_row = 0
         self.best_score = math.inf
+        # lines this run has written to train_log.jsonl / epochs.jsonl (what a resume keeps)
+        self.log_lines = {"train_log.jsonl": 0, "epochs.jsonl": 0}
         self.optimizer = self._make_optimizer()
         fp16 = cfg.train.precision == "fp16" and self.device.type == "cuda"
         self.scaler = torch.amp.GradScaler(self.device.type, enabled=fp16)
@@ -298,7 +336,6 @@ class Trainer:
     def fit(self) -> dict[str, Any]:
         """Train to the end of the schedule (or ``train.max_steps``); returns the last summary."""
         cfg = self.cfg
-        total = cfg.schedule.total_epochs
         if len(self.train_set) < cfg.optim.batch_size * self.dist.world_size:
             raise TrainingError(
                 f"the training set has {len(self.train_set)} samples, fewer than one batch "
@@ -306,8 +343,20 @@ class Trainer:
             )
         if self.main:
             self._open_logs()
+        try:
+            return self._epochs()
+        finally:  # on an error too: the TensorBoard events and the log reach the disk
+            if self.main:
+                self._close_logs()
+
+    def _epochs(self) -> dict[str, Any]:
+        """The epochs left in the schedule; returns the last epoch's summary."""
+        cfg = self.cfg
+        total = cfg.schedule.total_epochs
         summary: dict[str, Any] = {}
         while self.epoch < total:
+            if cfg.train.max_steps and self.step >= cfg.train.max_steps:
+                break  # resumed at the step limit: nothing left to do
             self._enter_stage(self.epoch)
             for group in self.optimizer.param_groups:
                 group["lr"] = self._lr_at(self.epoch)
@@ -316,33 +365,7 @@ class Trainer:
                 self._train_loader = self._loader(self.train_set, self.sampler)
             loader = self._train_loader
             start = time.time()
-            sums: dict[str, float] = {}
-            count = 0
-            bar = tqdm(
-                loader,
-                desc=f"epoch {self.epoch} [{self.stage_name}]",
-                disable=not self.dist.is_main,
-                leave=False,
-                dynamic_ncols=True,
-            )
-            stopped_early = False
-            for batch in bar:
-                result = self.train_step(batch)
-                self.epoch_step += 1
-                if not result.skipped:
-                    count += 1
-                    for k, v in {"loss": result.loss, **result.terms}.items():
-                        sums[k] = sums.get(k, 0.0) + v
-                    bar.set_postfix(loss=f"{result.loss:.4f}")
-                self._log_step(result)
-                every = cfg.train.checkpoint_every_steps
-                if self.main and every and self.step % every == 0:
-                    self.save(self.run_dir / "checkpoints" / "last.pt")
-                if cfg.train.max_steps and self.step >= cfg.train.max_steps:
-                    stopped_early = (
-                        self.epoch_step < len(loader) + self.sampler.skip // cfg.optim.batch_size
-                    )
-                    break
+            sums, count, stopped_early = self._train_epoch(loader)
             finished_epoch = not stopped_early
             means = {k: v / max(count, 1) for k, v in sums.items()}
             summary = {"epoch": self.epoch, "stage": self.stage_name, "steps": self.step, **means}
@@ -357,9 +380,42 @@ class Trainer:
                 self._epoch_end(summary)
             if cfg.train.max_steps and self.step >= cfg.train.max_steps:
                 break
-        if self.main:
-            self._close_logs()
         return summary
+
+    def _train_epoch(self, loader: DataLoader) -> tuple[dict[str, float], int, bool]:
+        """Train on the batches left in this epoch.
+
+        Returns:
+            (sums of the loss and terms over the steps taken, steps taken, stopped at
+            ``train.max_steps`` before the end of the epoch).
+        """
+        cfg = self.cfg
+        sums: dict[str, float] = {}
+        count = 0
+        # closed on an error too (with leave=False that erases it): no bar above the message
+        with tqdm(
+            loader,
+            desc=f"epoch {self.epoch} [{self.stage_name}]",
+            disable=not self.dist.is_main,
+            leave=False,
+            dynamic_ncols=True,
+        ) as bar:
+            for batch in bar:
+                result = self.train_step(batch)
+                self.epoch_step += 1
+                if not result.skipped:
+                    count += 1
+                    for k, v in {"loss": result.loss, **result.terms}.items():
+                        sums[k] = sums.get(k, 0.0) + v
+                    bar.set_postfix(loss=f"{result.loss:.4f}")
+                self._log_step(result)
+                every = cfg.train.checkpoint_every_steps
+                if self.main and every and self.step % every == 0:
+                    self.save(self.run_dir / "checkpoints" / "last.pt")
+                if cfg.train.max_steps and self.step >= cfg.train.max_steps:
+                    batches = len(loader) + self.sampler.skip // cfg.optim.batch_size
+                    return sums, count, self.epoch_step < batches
+        return sums, count, False
 
     # ------------------------------------------------------------------ validation
     @torch.no_grad()
@@ -427,6 +483,7 @@ class Trainer:
             "stage": self.stage_name,
             "best_score": self.best_score,
             "nonfinite_in_a_row": self.nonfinite_in_a_row,
+            "log_lines": dict(self.log_lines),
             "rng": rng_state(),
         }
 
@@ -434,17 +491,26 @@ class Trainer:
         """Write a checkpoint atomically."""
         return save_checkpoint(self.state(), path)
 
-    def load(self, path: str | Path, check_config: bool = True) -> None:
+    def load(
+        self, path: str | Path, check_config: bool = True, state: dict[str, Any] | None = None
+    ) -> None:
         """Restore a checkpoint written by :meth:`save` (to continue training exactly).
+
+        Args:
+            path: The checkpoint file.
+            check_config: Refuse a checkpoint whose config differs from this run's in more
+                than :data:`RESUMABLE_FIELDS`.
+            state: The checkpoint's content when the caller has already read ``path``.
 
         Raises:
             TrainingError: when the checkpoint's config differs from this run's, naming the
                 fields (``check_config``).
         """
-        state = load_checkpoint(path, map_location=self.device)
+        if state is None:
+            state = load_checkpoint(path, map_location=self.device)
         saved = config_from_dict(state["config"])
         if check_config:
-            diff = [d for d in config_diff(saved, self.cfg) if not d.startswith("train.run_dir")]
+            diff = incompatible_fields(saved, self.cfg)
             if diff:
                 raise TrainingError(
                     f"checkpoint '{path}' was trained with a different config: {', '.join(diff)}"
@@ -461,6 +527,8 @@ class Trainer:
         self.stage_name = state["stage"]
         self.best_score = state["best_score"]
         self.nonfinite_in_a_row = state["nonfinite_in_a_row"]
+        # None = unknown (a checkpoint from before these counts): keep the logs as they are
+        self.log_lines = dict(state.get("log_lines") or dict.fromkeys(self.log_lines))
         set_rng_state(state["rng"])
 
     # ------------------------------------------------------------------ logging
@@ -477,6 +545,11 @@ class Trainer:
 
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "config.yaml").write_text(dump_yaml(self.cfg))
+        # A kill inside a checkpoint write leaves its partial temporary file: clear it.
+        remove_stale_temporaries(self.run_dir / "checkpoints")
+        # Resuming: drop what was logged after the checkpoint (those steps are redone).
+        for name, keep in self.log_lines.items():
+            self.log_lines[name] = _truncate_lines(self.run_dir / name, keep)
         self._writer = SummaryWriter(
             str(self.run_dir / "tensorboard"), purge_step=self.step or None
         )
@@ -506,6 +579,7 @@ class Trainer:
             }
             self._log_file.write(json.dumps(record) + "\n")
             self._log_file.flush()
+            self.log_lines["train_log.jsonl"] += 1
             if not result.skipped:
                 self._writer.add_scalar("train/loss", result.loss, self.step)
                 for k, v in result.terms.items():
@@ -547,6 +621,7 @@ class Trainer:
             best = True
         else:
             best = False
+        self.log_lines["epochs.jsonl"] += 1  # the line below, counted in the checkpoint
         last = self.save(self.run_dir / "checkpoints" / "last.pt")
         if best:  # the same bytes: link instead of writing half a gigabyte twice
             link_or_copy(last, self.run_dir / "checkpoints" / "best.pt")
@@ -561,3 +636,16 @@ class Trainer:
         self._print(" | ".join(parts))
         with open(self.run_dir / "epochs.jsonl", "a") as f:
             f.write(json.dumps(summary) + "\n")
+
+
+def _truncate_lines(path: Path, keep: int | None) -> int:
+    """Keep the first ``keep`` lines of a text file (None: all); returns the lines it has."""
+    if not path.is_file():
+        return 0
+    lines = path.read_text().splitlines(keepends=True)
+    if keep is None or len(lines) <= keep:
+        return len(lines)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text("".join(lines[:keep]))
+    tmp.replace(path)  # atomic: a kill now leaves the old or the new file, never half of one
+    return keep

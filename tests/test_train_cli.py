@@ -38,7 +38,7 @@ def test_train_writes_a_run_and_resumes(paths, capsys):
     # Resuming a finished run continues from its last checkpoint and does nothing more.
     assert main(["--resume", str(run)]) == 0
     assert "resuming" in capsys.readouterr().out
-    # --resume with a different model is refused, naming the field.
+    # --resume with a different model is refused (a usage error), naming the field.
     assert (
         main(
             [
@@ -51,7 +51,7 @@ def test_train_writes_a_run_and_resumes(paths, capsys):
                 "model.flow_max=50",
             ]
         )
-        == 1
+        == 2
     )
     assert "model.flow_max" in capsys.readouterr().err
 

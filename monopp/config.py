@@ -158,6 +158,9 @@ class FlatMaskConfig:
             before computing the mask.
         trapezoid: Region where the road may be, as (y_top, x_top_left, x_top_right, y_bottom,
             x_bottom_left, x_bottom_right) in normalised image coordinates [0, 1].
+        prior_fallback: In [0, 1]. An image in which fewer than this fraction of the
+            trapezoid's pixels pass the flat tests (an untrained student's depth has no road
+            structure yet) uses the whole trapezoid as M_flat. 0 = never (the paper).
     """
 
     max_angle_deg: float = 3.0
@@ -165,6 +168,7 @@ class FlatMaskConfig:
     normal_offset: int = 1
     rescale_to_height: bool = True
     trapezoid: tuple[float, ...] = (0.55, 0.35, 0.65, 1.0, 0.0, 1.0)
+    prior_fallback: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -602,6 +606,7 @@ def _validate(cfg: Config, rejected: Iterable[str] = ()) -> list[ConfigProblem]:
     in_range("loss.flat.max_angle_deg", 0, 90, "()")
     check(lo.flat.max_gamma > 0, "loss.flat.max_gamma", "a positive threshold")
     check(lo.flat.normal_offset >= 1, "loss.flat.normal_offset", "an offset of at least 1 pixel")
+    check(0 <= lo.flat.prior_fallback <= 1, "loss.flat.prior_fallback", "a fraction in [0, 1]")
     trap = lo.flat.trapezoid
     check(len(trap) == 6, "loss.flat.trapezoid", "6 values (y_top, x_top_left, x_top_right, "
           "y_bottom, x_bottom_left, x_bottom_right)")

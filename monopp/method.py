@@ -266,6 +266,7 @@ class MonoPP(nn.Module):
                     max_gamma=cfg_l.flat.max_gamma,
                     trapezoid=cfg_l.flat.trapezoid,
                     rescale_to_height=cfg_l.flat.rescale_to_height,
+                    prior_fallback=cfg_l.flat.prior_fallback,
                 )
                 terms["homo"] = (
                     terms["homo"]

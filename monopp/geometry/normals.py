@@ -174,6 +174,7 @@ def flat_area_mask(
     max_gamma: float = 0.05,
     trapezoid: tuple[float, float, float, float, float, float] | None = DEFAULT_TRAPEZOID,
     rescale_to_height: bool = True,
+    prior_fallback: float = 0.0,
 ) -> Tensor:
     """M_flat: road pixels by normal direction, image region and planar-parallax structure.
 
@@ -182,6 +183,10 @@ def flat_area_mask(
     gamma test. gamma needs metric depth: with ``rescale_to_height`` the depth is first scaled
     so that the median camera height over the normal-flat trapezoid pixels equals ``height``,
     which makes the mask independent of the depth's scale.
+
+    The tests need a depth map with structure; an untrained network's (near-constant) depth
+    passes almost no pixel. With ``prior_fallback`` > 0, an image in which fewer than that
+    fraction of the trapezoid's pixels pass gets the whole trapezoid (the road prior) instead.
 
     Args:
         depth: [B,1,H,W] depth (metric, or any scale with ``rescale_to_height``).
@@ -193,6 +198,8 @@ def flat_area_mask(
         max_gamma: largest |gamma| (paper: 0.05).
         trapezoid: normalised trapezoid corners (see :func:`trapezoid_mask`); None = whole image.
         rescale_to_height: compute gamma from the height-rescaled depth.
+        prior_fallback: fraction in [0, 1] of the trapezoid below which an image's mask falls
+            back to the trapezoid (0 = never; needs a trapezoid).
 
     Returns:
         [B,1,H,W] bool (no gradient).
@@ -202,13 +209,19 @@ def flat_area_mask(
     check_tensor("normal", normal, ("B", 3))
     h = as_batch_vector("height", height, depth)
     check_batch(depth=depth, K=K, normal=normal, height=h)
+    if not 0.0 <= prior_fallback <= 1.0:
+        raise ValueError(f"argument 'prior_fallback' must be in [0, 1], got {prior_fallback!r}")
+    if prior_fallback > 0 and trapezoid is None:
+        raise ValueError("argument 'prior_fallback' needs a trapezoid (the prior it falls back to)")
     with torch.no_grad():
         height_px, width_px = depth.shape[-2:]
         normals = surface_normals(depth, K, n)
         cos = (normals * normal[:, :, None, None]).sum(dim=1, keepdim=True)
         candidate = (cos > math.cos(math.radians(max_angle_deg))) & (depth > 0)
+        region = None
         if trapezoid is not None:
-            candidate = candidate & trapezoid_mask(height_px, width_px, trapezoid, depth.device)
+            region = trapezoid_mask(height_px, width_px, trapezoid, depth.device)
+            candidate = candidate & region
         scaled = depth
         if rescale_to_height:
             implied = _masked_median(_road_heights(depth, K, normal), candidate)
@@ -219,7 +232,12 @@ def flat_area_mask(
             scaled = depth * scale[:, None, None, None]
         pixels = pixel_grid(height_px, width_px, depth.device, depth.dtype)
         gamma = depth_to_gamma(scaled, pixels, K, normal, h)
-        return candidate & (gamma.abs() <= max_gamma)
+        flat = candidate & (gamma.abs() <= max_gamma)
+        if prior_fallback > 0:
+            found = flat.flatten(1).sum(dim=1)
+            too_few = found < prior_fallback * region.sum()
+            flat = torch.where(too_few[:, None, None, None], region & (depth > 0), flat)
+        return flat
 
 
 def camera_height_ransac(

@@ -155,3 +155,25 @@ def test_normals_shape_errors_name_the_argument():
         camera_height_from_depth(
             torch.ones(1, 1, 4, 4), K, torch.tensor([[0.0, 1, 0]]), torch.ones(1, 1, 4, 4)
         )
+
+
+def test_flat_area_mask_prior_fallback_per_image():
+    # Image 0: the exact scene depth (the detector finds the road); image 1: a constant depth,
+    # as an untrained network predicts (fronto-parallel: no pixel passes the normal test).
+    s = make_scene(width=256, height_px=96, **KITTI)
+    depth = torch.cat([s.depth, torch.full_like(s.depth, 10.0)])
+    K, normal = s.K.expand(2, 3, 3), s.normal.expand(2, 3)
+    inside = trapezoid_mask(96, 256, DEFAULT_TRAPEZOID)[0]
+    plain = flat_area_mask(depth, K, normal, s.height)
+    assert plain[1].sum() == 0 and plain[0].sum() > 0.5 * (inside & (s.depth[0] > 0)).sum()
+    mask = flat_area_mask(depth, K, normal, s.height, prior_fallback=0.3)
+    assert torch.equal(mask[0], plain[0])  # enough road found: the detector's mask stays
+    assert torch.equal(mask[1], inside)  # nothing found: the trapezoid prior
+    # A threshold above what the detector finds switches image 0 to the prior as well.
+    found = (plain[0].sum() / inside.sum()).item()
+    high = flat_area_mask(depth, K, normal, s.height, prior_fallback=min(1.0, found + 0.01))
+    assert torch.equal(high[0], inside & (s.depth[0] > 0))
+    with pytest.raises(ValueError, match="prior_fallback"):
+        flat_area_mask(depth, K, normal, s.height, prior_fallback=1.5)
+    with pytest.raises(ValueError, match="needs a trapezoid"):
+        flat_area_mask(depth, K, normal, s.height, trapezoid=None, prior_fallback=0.3)

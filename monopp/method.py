@@ -56,14 +56,18 @@ TERM_NAMES = ("mono", "res", "pp", "homo", "consist", "smooth_disp", "smooth_flo
 
 @dataclass
 class TeacherPair:
-    """The teacher's outputs for one source at one scale (full resolution)."""
+    """The teacher's outputs for one source at one scale (full resolution).
+
+    Only ``m`` is set at the scales whose geometry no term reads (see
+    :attr:`MonoPP.skip_unused_teacher_geometry`); the other fields are None there.
+    """
 
     m: Tensor  # [B,1,H,W] signed flow, pixels
-    u_res: Tensor  # [B,2,H,W]
-    gamma: Tensor  # [B,1,H,W]
-    depth_pp: Tensor  # [B,1,H,W], 0 = invalid
-    valid: Tensor  # [B,1,H,W] bool: gamma valid and the pair moves
-    cert: Tensor  # [B,1,H,W] bool M_cert
+    u_res: Tensor | None = None  # [B,2,H,W]
+    gamma: Tensor | None = None  # [B,1,H,W]
+    depth_pp: Tensor | None = None  # [B,1,H,W], 0 = invalid
+    valid: Tensor | None = None  # [B,1,H,W] bool: gamma valid and the pair moves
+    cert: Tensor | None = None  # [B,1,H,W] bool M_cert
 
 
 @dataclass
@@ -93,7 +97,16 @@ class MonoPP(nn.Module):
 
     Args:
         cfg: the resolved config (model and loss sections are read).
+
+    Attributes:
+        skip_unused_teacher_geometry: compute the teacher's planar-parallax geometry (u_res,
+            gamma, D_pp, M_cert) at scales 1-3 only when L_res or L_pp reads it. Stage 3
+            (both weights 0) then needs it at full resolution only, for M_static and
+            L_consist; the flow maps of every scale are still computed (the flow smoothness
+            term reads them), so every term is the same either way. False computes all.
     """
+
+    skip_unused_teacher_geometry: bool = True
 
     def __init__(self, cfg: Config):
         super().__init__()
@@ -226,7 +239,9 @@ class MonoPP(nn.Module):
         # 4. teacher
         teacher: list[dict[int, TeacherPair]] = []
         if use_teacher:
-            teacher = self._teacher(batch, feats, poses, homographies, moving, pixels)
+            every_scale = weights["res"] > 0 or weights["pp"] > 0
+            geometry = None if every_scale or not self.skip_unused_teacher_geometry else (0,)
+            teacher = self._teacher(batch, feats, poses, homographies, moving, pixels, geometry)
 
         # 5-6. masks and terms, averaged over scales
         terms = {name: target.new_zeros(()) for name in TERM_NAMES}
@@ -343,9 +358,13 @@ class MonoPP(nn.Module):
         )
 
     def _teacher(
-        self, batch, feats, poses, homographies, moving, pixels
+        self, batch, feats, poses, homographies, moving, pixels, geometry_scales=None
     ) -> list[dict[int, TeacherPair]]:
-        """Planar-parallax outputs per scale and source (full resolution)."""
+        """Planar-parallax outputs per scale and source (full resolution).
+
+        ``geometry_scales``: the scales that get u_res, gamma, D_pp and M_cert (None = all);
+        the others carry the flow map ``m`` only.
+        """
         cfg_l = self.cfg.loss
         K, normal, height = batch.intrinsics.K, batch.normal, batch.camera_height
         H, W = batch.target.shape[-2:]
@@ -362,6 +381,9 @@ class MonoPP(nn.Module):
             pairs = {}
             for o in batch.offsets:
                 m = _upsample(per_offset[o][s], (H, W))
+                if geometry_scales is not None and s not in geometry_scales:
+                    pairs[o] = TeacherPair(m=m)
+                    continue
                 u_res = signed_flow_to_residual_flow(m, pixels, K, poses[o])
                 gamma, valid = signed_flow_to_gamma(m, pixels, K, poses[o], normal, height)
                 depth_pp, positive = gamma_to_depth(

@@ -1,6 +1,19 @@
-# The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages.
+# The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages, ~10 min.
 # The dataset is generated into data/synthetic at first use and reused afterwards.
-# Run: python -m monopp.train --config configs/synthetic_demo.yaml
+# Run: python -m monopp.train --config configs/synthetic_demo.yaml   (or: make demo)
+#
+# What differs from the paper's KITTI recipe, and why (measured, see README "The demo"):
+# the budget is ~300 steps instead of ~80k, from scratch instead of ImageNet weights.
+# - loss.flat.prior_fallback: an untrained student's depth has no road structure, so the
+#   normal test finds no road pixel; the trapezoid prior stands in until it does.
+# - L_homo from the first step, weight 10: with L_mono alone the from-scratch pose net
+#   learns a sideways translation in the warm-up (cosine to the true motion ~0.4 after 56
+#   steps); L_homo on the road gives it the direction and the metric length within ~100.
+# - pose_translation_scale 1 (metres per unit): the Monodepth2 factor 0.01 made the
+#   translation ~100x slower to reach metres under Adam's bounded steps.
+# - initial_depth 3 m everywhere: a wrong, arbitrary start (the scenes' median is ~5x that),
+#   the same for the control run, so neither is metric by initialisation.
+# - num_scales 1: halves the step time on a CPU.
 data:
   dataset: synthetic
   data_path: data/synthetic
@@ -24,6 +37,13 @@ model:
   warp_encoder_layers: 18
   pose_encoder_layers: 18
   pretrained: none           # no downloads
+  num_scales: 1
+  initial_depth: 3.0
+  pose_translation_scale: 1.0
+
+loss:
+  flat:
+    prior_fallback: 0.3
 
 optim:
   batch_size: 4
@@ -32,10 +52,13 @@ optim:
 schedule:                    # the paper's 5 / 15 / 5 proportions, shortened
   warmup:
     epochs: 1
+    homo: 10.0
   homography:
     epochs: 3
+    homo: 10.0
   distill:
     epochs: 1
+    homo: 10.0
 
 train:
   run_dir: runs/demo

@@ -4,5 +4,6 @@
 model:
   teacher: false
 schedule:
+  warmup: {homo: 0.0}          # for base configs that start L_homo in the warm-up
   homography: {homo: 0.0}
   distill: {homo: 0.0, consist: 0.0, static_mask: false}

@@ -9,6 +9,11 @@ the input frames), or else KITTI's normalised K scaled to each frame (with a war
 camera height, pitch and roll come from the flags, else the camera file, else the
 checkpoint's config. Usage errors, a missing checkpoint and unreadable inputs print one line
 and exit with status 2, leaving nothing in the output folder.
+
+The student runs along the fastest inference path that stays within 1 % of plain float32
+(``--path auto``, the default; :func:`monopp.inference.select_path`): on a CPU with bf16
+units, bfloat16 autocast with channels-last memory and folded BatchNorm, on CUDA float16; the
+check runs once per call on a rendered probe frame. ``--path fp32`` forces plain float32.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from pathlib import Path
 import torch
 
 from monopp.data.images import DataError
+from monopp.inference import INFERENCE_PATHS
 from monopp.utils.checkpoint import CheckpointError
 from monopp.utils.cli import OneLineParser
 from monopp.utils.pointcloud import DEFAULT_MAX_RANGE
@@ -88,6 +94,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--batch-size", type=int, default=4, metavar="N", help="frames per pass")
     run.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    run.add_argument(
+        "--path",
+        choices=("auto", *INFERENCE_PATHS),
+        default="auto",
+        help="how the student runs: auto = the fastest path within 1%% of plain float32 "
+        "(default); fp32 = plain float32",
+    )
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
@@ -137,12 +150,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _check_args(parser, args)
-    from monopp.inference import load_depth_model
+    from monopp.inference import load_depth_model, select_path
     from monopp.predict import CameraSetup, PlyOptions, format_summary, open_frames, run_inference
 
     device = args.device
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
+    if args.path != "auto" and device not in INFERENCE_PATHS[args.path].devices:
+        parser.error(f"--path {args.path} runs on {'/'.join(INFERENCE_PATHS[args.path].devices)}")
     try:
         file_values: dict = {}
         if args.intrinsics:
@@ -153,6 +168,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             camera = None
         with open_frames(args.input, args.every) as frames:
             model, cfg = load_depth_model(args.checkpoint, device)
+            runner, tried = select_path(model, args.path)
             if camera is None:
                 camera = CameraSetup.fallback_kitti()
                 _warn(
@@ -182,7 +198,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 max_range = args.max_range if math.isfinite(args.max_range) else None
                 ply = PlyOptions(not args.ply_ascii, max_range, args.ply_stride)
             summary = run_inference(
-                model,
+                runner,
                 frames,
                 camera,
                 args.output,
@@ -196,6 +212,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "checkpoint": str(Path(args.checkpoint)),
                     "device": device,
                     "camera_height_source": height_source,
+                    "inference_path": runner.path.name,
+                    "inference_path_rel_diff": tried,
                 },
             )
     except (CheckpointError, DataError) as error:
@@ -206,6 +224,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     for line in format_summary(summary):
         print(line)
+    name = runner.path.name
+    check = "" if name == "fp32" else (
+        f"; median depth difference to float32 {100 * tried[name]:.2f}% on a probe frame"
+    )  # fmt: skip
+    print(f"inference path: {name} ({runner.path.description}{check})")
     return 0
 
 

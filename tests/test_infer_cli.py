@@ -309,3 +309,27 @@ def test_camera_height_summary_of_the_true_depth(tmp_path):
     text = "\n".join(format_summary(summary))
     assert "configured 1.650 m" in text and "ratio estimated/configured: min 0.8" in text
     assert "road: 1.4" in text
+
+
+def test_default_path_is_the_fast_one_and_within_1pc_of_fp32(files, capsys, tmp_path):
+    from monopp.inference import auto_paths
+    from monopp.utils.checkpoint import load_checkpoint, save_checkpoint
+
+    state = load_checkpoint(files["ckpt"])  # spread the untrained depth over ~2-40 m
+    state["model"]["depth_decoder.heads.0.bias"].fill_(-4.0)
+    state["model"]["depth_decoder.heads.0.weight"].mul_(20.0)
+    ckpt = save_checkpoint(state, tmp_path / "spread.pt")
+    depths, summaries = {}, {}
+    for path in ("auto", "fp32"):
+        out = tmp_path / path
+        argv = ["--checkpoint", ckpt, "--input", files["folder"], "--output", out, "--quiet"]
+        code, stdout, _ = run(capsys, *argv, *([] if path == "auto" else ["--path", path]))
+        assert code == 0
+        summaries[path] = json.loads((out / "summary.json").read_text())
+        depths[path] = np.concatenate([np.load(f).ravel() for f in sorted(out.glob("*.npy"))])
+        assert f"inference path: {summaries[path]['inference_path']}" in stdout
+    assert summaries["auto"]["inference_path"] == auto_paths("cpu")[0]
+    assert summaries["fp32"]["inference_path"] == "fp32"
+    rel = np.abs(depths["auto"] - depths["fp32"]) / depths["fp32"]
+    assert np.median(rel) <= 0.01 and np.median(depths["fp32"]) > 1.0
+    assert summaries["auto"]["inference_path_rel_diff"][auto_paths("cpu")[0]] <= 0.01

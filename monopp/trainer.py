@@ -252,15 +252,7 @@ class Trainer:
         self.stage_name = name
         if not stage.train_teacher and self.model.has_teacher and not self.model.teacher_frozen:
             self.model.freeze_teacher()
-            # A new optimiser over the networks that still train, keeping their Adam moments:
-            # fresh moments make the first steps full learning-rate steps along the gradient's
-            # sign, which on the demo moved the depth scale by 16% in one epoch.
-            previous = self.optimizer
-            self.optimizer = self._make_optimizer()
-            for group in self.optimizer.param_groups:
-                for p in group["params"]:
-                    if p in previous.state:
-                        self.optimizer.state[p] = previous.state[p]
+            self.optimizer = self._make_optimizer()  # over the networks that still train
             self.ddp = self._wrap()
             self._print(
                 f"epoch {epoch}: entering stage '{name}', teacher frozen, optimiser rebuilt"

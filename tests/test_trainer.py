@@ -202,24 +202,3 @@ def test_same_seed_same_losses_and_bf16_trains(samples):
     result = bf16.train_step(batch)
     assert not result.skipped and math.isfinite(result.loss)
     assert result.loss == pytest.approx(runs[0][0], rel=0.05)  # same init, lower precision
-
-
-def test_freezing_keeps_the_adam_moments_of_the_networks_that_still_train(samples):
-    trainer = Trainer(config(), samples)
-    trainer._enter_stage(0)
-    trainer.train_step(collate([samples[0], samples[1]]))
-    before = trainer.optimizer
-    student = trainer.model.student_parameters()
-    teacher = set(trainer.model.teacher_parameters())
-    moments = {p: before.state[p]["exp_avg"].clone() for p in student if p in before.state}
-    assert moments and teacher & set(before.state)  # both trained in the warm-up
-    distill = sum(s.epochs for name, s in trainer.cfg.schedule.stages if name != "distill")
-    trainer._enter_stage(distill)
-    after = trainer.optimizer
-    assert after is not before and trainer.model.teacher_frozen
-    trained = {p for group in after.param_groups for p in group["params"]}
-    assert not trained & teacher  # the frozen teacher is out of the optimiser
-    for p, m in moments.items():  # the student and pose carry on with their moments
-        assert torch.equal(after.state[p]["exp_avg"], m)
-    trainer.train_step(collate([samples[2], samples[3]]))
-    assert all(math.isfinite(float(after.state[p]["step"])) for p in moments)

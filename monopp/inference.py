@@ -270,7 +270,9 @@ class DepthRunner(nn.Module):
         if self.path.channels_last:
             image = image.contiguous(memory_format=torch.channels_last)
         dtype = self.path.autocast
-        with torch.autocast(image.device.type, dtype=dtype, enabled=dtype is not None):
+        with torch.autocast(
+            image.device.type, dtype=dtype, enabled=dtype is not None, cache_enabled=False
+        ):
             disp = self.model.disparity(image)
         return disp_to_depth(disp.float().contiguous(), self.min_depth, self.max_depth)
 

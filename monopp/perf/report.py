@@ -1,0 +1,313 @@
+"""The benchmark's machine description, targets, console table and markdown.
+
+Everything here reads the result dictionary that ``python -m monopp.benchmark --json`` writes,
+so a table can be remade from a saved JSON file (:func:`markdown`).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import re
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = [
+    "TARGETS",
+    "cpu_flags",
+    "evaluate_targets",
+    "format_report",
+    "machine_info",
+    "markdown",
+]
+
+TARGETS = {
+    "inference_best_ratio_min": 3.0,
+    "stage1_ratio_max": 2.3,
+    "stage3_ratio_max": 1.5,
+    "loader_ratio_min": 1.5,
+    "rel_diff_max": 0.01,
+}
+"""The issue's targets: fastest path >= 3x the baseline; stage 1 <= 2.3x and stage 3 <= 1.5x
+the baseline step; loader >= 1.5x what training consumes; every path within 1 % of fp32."""
+
+_MATRIX_FLAGS = ("avx512_bf16", "amx_bf16", "amx_tile", "amx_int8", "avx512_fp16", "avx512f")
+
+
+def cpu_flags() -> list[str]:
+    """This CPU's bf16 / AMX / AVX-512 feature flags (Linux /proc/cpuinfo; [] elsewhere)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return []
+    match = re.search(r"^flags\s*:\s*(.*)$", text, re.MULTILINE)
+    flags = set(match.group(1).split()) if match else set()
+    return [f for f in _MATRIX_FLAGS if f in flags]
+
+
+def _cpu_model() -> str:
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+        match = re.search(r"^model name\s*:\s*(.*)$", text, re.MULTILINE)
+        if match:
+            return match.group(1).strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_info() -> dict[str, Any]:
+    """What the numbers were measured on."""
+    from monopp.inference import cpu_has_bf16
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count()
+    info: dict[str, Any] = {
+        "cpu": _cpu_model(),
+        "cores": cores,
+        "cpu_flags": cpu_flags(),
+        "cpu_bf16": cpu_has_bf16(),
+        "torch_threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+    }
+    try:
+        import onnxruntime
+
+        info["onnxruntime"] = onnxruntime.__version__
+    except ImportError:
+        info["onnxruntime"] = None
+    info["gpu"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    return info
+
+
+def evaluate_targets(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Each target that the result measured: its value, the bound and whether it is met."""
+    out: dict[str, dict[str, Any]] = {}
+    inf = result.get("inference") or {}
+    if inf.get("best_ratio") is not None:
+        bound = TARGETS["inference_best_ratio_min"]
+        out["inference_best_ratio"] = {
+            "value": inf["best_ratio"],
+            "target": f">= {bound}",
+            "met": inf["best_ratio"] >= bound,
+        }
+    train = result.get("train") or {}
+    for stage in ("stage1", "stage3"):
+        if train.get(f"{stage}_ratio") is not None:
+            bound = TARGETS[f"{stage}_ratio_max"]
+            value = train[f"{stage}_ratio"]
+            out[f"{stage}_ratio"] = {"value": value, "target": f"<= {bound}", "met": value <= bound}
+    loader = result.get("loader") or {}
+    if loader.get("ratio_to_training") is not None:
+        bound = TARGETS["loader_ratio_min"]
+        value = loader["ratio_to_training"]
+        out["loader_ratio"] = {"value": value, "target": f">= {bound}", "met": value >= bound}
+    return out
+
+
+def _f(value: Any, digits: int = 1, suffix: str = "") -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "NO"
+    return f"{value:.{digits}f}{suffix}"
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.2f}%"
+
+
+def _machine_line(m: dict[str, Any]) -> str:
+    flags = " ".join(m.get("cpu_flags") or []) or "none"
+    gpu = f", GPU {m['gpu']}" if m.get("gpu") else ", no GPU"
+    load = m.get("load_average")
+    load_text = f", load average {load[0]:.2f}" if load else ""
+    return (
+        f"{m['cpu']}, {m['cores']} cores (bf16/AMX flags: {flags}), torch {m['torch']}, "
+        f"{m['torch_threads']} threads, onnxruntime {m.get('onnxruntime') or 'absent'}"
+        f"{gpu}{load_text}"
+    )
+
+
+def _inference_rows(inf: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    header = [
+        "path",
+        "ms b1",
+        "img/s b1",
+        "x baseline b1",
+        f"ms b{inf['batch']}",
+        f"img/s b{inf['batch']}",
+        f"x baseline b{inf['batch']}",
+        "median rel. diff",
+        "valid",
+        "setup s",
+    ]
+    rows = [
+        [
+            "baseline (fp32, NCHW, 4 scales)",
+            _f(inf["baseline_ms"]),
+            _f(inf["baseline_images_per_s"]),
+            "1.00",
+            _f(inf.get("baseline_ms_b8")),
+            _f(inf.get("baseline_images_per_s_b8")),
+            "1.00",
+            _pct(inf.get("baseline_rel_diff")),
+            "-",
+            "-",
+        ]
+    ]
+    for name, p in sorted(inf["paths"].items(), key=lambda kv: kv[1]["ms"]):
+        rows.append(
+            [
+                name,
+                _f(p["ms"]),
+                _f(p["images_per_s"]),
+                _f(p["ratio"], 2),
+                _f(p.get("ms_b8")),
+                _f(p.get("images_per_s_b8")),
+                _f(p.get("ratio_b8"), 2),
+                _pct(p["rel_diff"]),
+                _f(p["valid"]),
+                _f(p.get("setup_s"), 1),
+            ]
+        )
+    return header, rows
+
+
+def _train_rows(train: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    header = ["size", "batch", "step", "s/step", "x baseline", "samples/s", "peak MiB", "state MiB"]
+    rows = []
+    for key, t in train.get("sizes", {}).items():
+        for kind in ("baseline", "stage1", "stage3"):
+            if f"{kind}_step_s" not in t:
+                continue
+            flops = t.get("flops", {}).get(f"{kind}_ratio")
+            ratio = "1.00" if kind == "baseline" else _f(t.get(f"{kind}_ratio"), 2)
+            if flops is not None:
+                ratio += f" (FLOPs {flops:.2f})"
+            rows.append(
+                [
+                    key,
+                    str(t["batch_size"]),
+                    {"baseline": "baseline (Monodepth2)", "stage1": "stage 1 (teacher trains)",
+                     "stage3": "stage 3 (teacher frozen)"}[kind],
+                    _f(t[f"{kind}_step_s"], 3),
+                    ratio,
+                    _f(t[f"{kind}_samples_per_s"], 2),
+                    _f(t.get(f"{kind}_peak_mib"), 0),
+                    _f(t.get(f"{kind}_state_mib"), 0),
+                ]
+            )  # fmt: skip
+    return header, rows
+
+
+def _text_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+
+    def line(row: list[str]) -> str:
+        return "  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip()
+
+    return [line(header), line(["-" * w for w in widths]), *map(line, rows)]
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return out + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def _sections(result: dict[str, Any], table) -> list[str]:
+    lines = [f"machine: {_machine_line(result['machine'])}"]
+    settings = result.get("settings", {})
+    if settings:
+        lines.append(
+            "settings: " + ", ".join(f"{k}={v}" for k, v in settings.items() if v is not None)
+        )
+    gpu = result["machine"].get("gpu")
+    for key in ("inference", "inference_cuda"):
+        inf = result.get(key)
+        if not inf:
+            continue
+        where = f"{inf['device']} ({gpu})" if inf["device"].startswith("cuda") else inf["device"]
+        lines += [
+            "",
+            f"inference on {where}: {inf['student']}, {inf['width']}x"
+            f"{inf['height']}, median of {inf['repeats']} rounds at batch 1 and "
+            f"{inf['repeats_b8']} at batch {inf['batch']}, paths timed in turn with the "
+            "baseline",
+        ]
+        lines += table(*_inference_rows(inf))
+        best = inf.get("best_path")
+        if best:
+            lines.append(
+                f"fastest valid path: {best}, {inf['best_ratio']:.2f}x the baseline at batch 1; "
+                f"monopp.infer default: {inf['infer_default']} "
+                f"({inf['paths'].get(inf['infer_default'], {}).get('ratio', 1.0):.2f}x)"
+            )
+        for name, reason in inf.get("skipped", {}).items():
+            lines.append(f"skipped {name}: {reason}")
+        for name, p in inf["paths"].items():
+            for note in p.get("notes", []):
+                lines.append(f"note {name}: {note}")
+    train = result.get("train")
+    if train:
+        lines += ["", f"training step ({train['device']}, {train['note']})"]
+        lines += table(*_train_rows(train))
+    loader = result.get("loader")
+    if loader:
+        lines.append("")
+        if loader.get("skipped"):
+            lines.append(f"loader: skipped ({loader['skipped']})")
+        else:
+            text = (
+                f"loader: {loader['source']}, {loader['image_ext']}, {loader['width']}x"
+                f"{loader['height']}, {loader['workers']} workers, batch {loader['batch_size']}: "
+                f"{loader['samples_per_s']:.1f} samples/s"
+            )
+            if loader.get("training_samples_per_s"):
+                text += (
+                    f"; training consumes {loader['training_samples_per_s']:.2f} samples/s "
+                    f"({loader['training_reference']}): {loader['ratio_to_training']:.1f}x"
+                )
+            lines.append(text)
+    targets = result.get("targets") or {}
+    if targets:
+        lines += ["", "targets:"]
+        for name, t in targets.items():
+            lines.append(
+                f"  {name}: {t['value']:.2f} (target {t['target']}): "
+                + ("met" if t["met"] else "NOT met")
+            )
+    for note in result.get("notes", []):
+        lines.append(f"note: {note}")
+    return lines
+
+
+def format_report(result: dict[str, Any]) -> list[str]:
+    """The console report: machine, inference table(s), training table, loader, targets."""
+    return _sections(result, _text_table)
+
+
+def markdown(result: dict[str, Any], command: str | None = None) -> str:
+    """The same report as markdown tables (for BENCHMARKS.md), measured numbers only."""
+    out: list[str] = []
+    kind = ""  # of the previous line: "table", "list" or "text"
+    lines = ([f"Measured with `{command}`."] if command else []) + _sections(result, _md_table)
+    for line in lines:
+        if not line:
+            kind = ""
+            continue
+        now = "table" if line.startswith("|") else "text"
+        if line.startswith(("skipped", "note", "  ")):
+            now, line = "list", "- " + line.strip()
+        if out and (now != kind or now == "text"):
+            out.append("")
+        out.append(line)
+        kind = now
+    return "\n".join(out) + "\n"

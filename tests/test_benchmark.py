@@ -1,0 +1,256 @@
+"""monopp.benchmark: parity check, path choice, result schema and report, at tiny sizes.
+
+The real measurement (ResNet-50 at 640x192) takes minutes; these tests run the same code on
+ResNet-18 networks at 64x128 with one or two rounds, so they check what is computed and
+written, never how fast anything is.
+"""
+
+import json
+import math
+
+import pytest
+import torch
+from torch import nn
+
+from monopp.benchmark import Settings, main, run_benchmark
+from monopp.inference import (
+    auto_paths,
+    cpu_has_bf16,
+    fold_batchnorm,
+    median_relative_difference,
+    prepare_path,
+    probe_images,
+    select_path,
+)
+from monopp.perf.inference import (
+    BASELINE,
+    PathCandidate,
+    baseline_forward,
+    best_path,
+    check_parity,
+    stand_in_student,
+)
+from monopp.perf.report import evaluate_targets, format_report, markdown
+from monopp.perf.training import (
+    BaselineStep,
+    make_runners,
+    monopp_config,
+    paired_ratio,
+    peak_step_memory,
+    synthetic_batch,
+    time_round_robin,
+)
+
+H, W = 64, 128
+
+
+@pytest.fixture(scope="module")
+def student():
+    return stand_in_student(18, H, W)
+
+
+@pytest.fixture(scope="module")
+def probe():
+    return probe_images(H, W, seed=3)
+
+
+def test_median_relative_difference_is_exact():
+    reference = torch.linspace(1.0, 50.0, 100, dtype=torch.float64).reshape(1, 1, 10, 10)
+    assert median_relative_difference(reference, reference) == 0.0
+    assert math.isclose(median_relative_difference(reference * 1.004, reference), 0.004)
+    with pytest.raises(ValueError, match="shapes differ"):
+        median_relative_difference(reference[..., :5], reference)
+
+
+def test_the_stand_in_student_predicts_spread_depths(student, probe):
+    with torch.inference_mode():
+        depth = student(probe)
+    assert torch.isfinite(depth).all()
+    low, median, high = torch.quantile(depth.flatten(), torch.tensor([0.05, 0.5, 0.95]))
+    assert 1.0 < low < median < high < 80.0 and 4.0 < median < 30.0  # spread, not pinned
+    assert high / low > 4
+
+
+def test_folded_batchnorm_is_the_same_function(student, probe):
+    folded = fold_batchnorm(student)
+    assert not any(isinstance(m, nn.BatchNorm2d) for m in folded.modules())
+    assert any(isinstance(m, nn.BatchNorm2d) for m in student.modules())  # a copy was folded
+    with torch.inference_mode():
+        assert torch.allclose(folded(probe), student(probe), rtol=1e-5)
+
+
+def test_parity_check_accepts_close_paths_and_flags_a_wrong_one(student, probe):
+    candidates = {
+        name: PathCandidate(name, name, prepare_path(student, name))
+        for name in ("fp32", "fp32_cl", "bf16_cl")
+    }
+    candidates["off_by_2pc"] = PathCandidate("x", "x", lambda x: 1.02 * student(x))
+    parity = check_parity(candidates, student, probe)
+    assert parity["fp32"]["rel_diff"] == 0.0
+    assert parity["fp32_cl"]["rel_diff"] < 1e-5
+    assert parity["bf16_cl"]["rel_diff"] < 0.01
+    assert math.isclose(parity["off_by_2pc"]["rel_diff"], 0.02, rel_tol=1e-4)
+    assert parity["off_by_2pc"]["max_rel_diff"] >= parity["off_by_2pc"]["rel_diff"]
+
+
+def test_the_baseline_computes_every_scale_and_the_same_depth(student, probe):
+    calls = []
+    hook = student.depth_decoder.heads["3"].register_forward_hook(lambda *a: calls.append(1))
+    try:
+        with torch.inference_mode():
+            depth = baseline_forward(student)(probe)
+            assert calls and torch.allclose(depth, student(probe))
+            calls.clear()
+            student(probe)
+            assert not calls  # the deployed forward skips scales 1-3
+    finally:
+        hook.remove()
+
+
+def test_best_path_is_the_fastest_valid_one():
+    paths = {
+        "a": {"ms": 10.0, "valid": False},
+        "b": {"ms": 20.0, "valid": True},
+        "c": {"ms": 15.0, "valid": True},
+        "d": {"ms": None, "valid": True},
+    }
+    assert best_path(paths) == "c"
+    assert best_path({"a": {"ms": 1.0, "valid": False}}) is None
+
+
+def test_auto_picks_the_first_valid_path_and_falls_back_to_fp32(student, probe):
+    runner, tried = select_path(student, probe=probe)
+    assert runner.path.name == auto_paths("cpu")[0]
+    assert runner.path.name == ("bf16_cl" if cpu_has_bf16() else "fp32_cl")
+    assert tried[runner.path.name] <= 0.01
+    runner, tried = select_path(student, probe=probe, tolerance=0.0)
+    assert runner.path.name == "fp32" and list(tried)[-1] == "fp32"
+    runner, tried = select_path(student, "fp32")
+    assert runner.path.name == "fp32" and tried == {"fp32": 0.0}
+    with pytest.raises(ValueError, match="runs on cuda"):
+        prepare_path(student, "fp16_cl")
+
+
+def test_the_default_path_stays_within_1pc_of_fp32_on_other_frames(student):
+    runner, _ = select_path(student)  # probe: a rendered frame of seed 0
+    frames = probe_images(H, W, seed=7, count=3)  # other streets
+    with torch.inference_mode():
+        assert median_relative_difference(runner(frames), student(frames)) <= 0.01
+        assert runner(frames).dtype == torch.float32
+
+
+def test_paired_ratio_is_the_median_of_the_rounds_ratios():
+    # a slow spell in round 2 doubles both times: the ratio of medians would say 1.5
+    assert paired_ratio([2.0, 4.0, 2.0], [1.0, 2.0, 1.0]) == 2.0
+    assert paired_ratio([3.0, 6.0, 3.0], [1.0, 2.0, 2.0]) == 3.0
+
+
+def test_round_robin_times_every_call_in_turn():
+    order = []
+    times = time_round_robin({"a": lambda: order.append("a"), "b": lambda: order.append("b")}, 3)
+    assert order == ["a", "b"] * 4  # one warm-up round, then three timed
+    assert {k: len(v) for k, v in times.items()} == {"a": 3, "b": 3}
+
+
+def test_baseline_step_and_peak_memory():
+    torch.manual_seed(0)
+    batch = synthetic_batch(H, W, 1)
+    net = BaselineStep(18, 18)
+    loss = net(batch)
+    assert loss.dim() == 0 and torch.isfinite(loss)
+    peak = peak_step_memory(lambda: net(batch).backward())
+    assert peak is not None and peak > sum(p.numel() * 4 for p in net.parameters())  # grads
+
+
+def test_stage3_steps_train_the_student_only():
+    cfg = monopp_config(H, W, 18, 18, 18)
+    runners = make_runners(cfg, kinds=("stage3",))
+    model = runners["stage3"].module
+    before = {k: v.clone() for k, v in model.flowscale.state_dict().items()}
+    runners["stage3"].step(synthetic_batch(H, W, 1))
+    assert model.teacher_frozen
+    assert all(torch.equal(before[k], v) for k, v in model.flowscale.state_dict().items())
+
+
+TINY = Settings.quick(
+    height=H,
+    width=W,
+    demo_height=H,
+    demo_width=W,
+    repeats=1,
+    repeats_b8=1,
+    batch=2,
+    train_repeats=1,
+    loader_workers=0,
+    loader_batch=2,
+    loader_batches=2,
+    loader_synthetic_size=(96, 320),
+    layers=(18, 18, 18),
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_result(tmp_path_factory):
+    empty = tmp_path_factory.mktemp("no_shared")  # no KITTI frames: the synthetic fallback
+    from dataclasses import replace
+
+    return run_benchmark(replace(TINY, shared=str(empty), threads=1), quiet=True)
+
+
+def test_a_quick_run_has_the_documented_json(tiny_result):
+    r = json.loads(json.dumps(tiny_result))  # JSON-serialisable
+    assert {"machine", "inference", "train", "loader", "targets"} <= set(r)
+    assert r["machine"]["cores"] >= 1 and "cpu_bf16" in r["machine"]
+    inf = r["inference"]
+    assert inf["baseline_ms"] > 0 and inf["best_path"] in inf["paths"]
+    for name, p in inf["paths"].items():
+        assert p["ms"] > 0 and p["ratio"] == pytest.approx(inf["baseline_ms"] / p["ms"]), name
+        # (one round here: the median of the rounds' ratios is that round's ratio)
+        assert 0 <= p["rel_diff"] and p["valid"] == (p["rel_diff"] <= 0.01)
+        assert p["images_per_s_b8"] == pytest.approx(2000 / p["ms_b8"])
+    assert {"fp32", "fp32_cl", "bf16_cl", "onnxruntime"} <= set(inf["paths"])
+    assert BASELINE not in inf["paths"] and "compile_fp32_cl" in inf["skipped"]
+    assert inf["best_ratio"] == inf["paths"][inf["best_path"]]["ratio"]
+    assert inf["infer_default"] == auto_paths("cpu")[0]
+    train = r["train"]
+    for stage in ("stage1", "stage3"):
+        assert train[f"{stage}_ratio"] == pytest.approx(
+            train[f"{stage}_step_s"] / train["baseline_step_s"]
+        )
+        assert train["flops_ratio"][stage] > 1
+        assert train["peak_mib"][stage] > 0
+    assert train["flops_ratio"]["stage1"] > train["flops_ratio"]["stage3"]
+    loader = r["loader"]
+    assert loader["samples_per_s"] > 0 and "synthetic" in loader["source"]
+    assert loader["ratio_to_training"] == pytest.approx(
+        loader["samples_per_s"] / loader["training_samples_per_s"]
+    )
+    assert set(r["targets"]) == {
+        "inference_best_ratio",
+        "stage1_ratio",
+        "stage3_ratio",
+        "loader_ratio",
+    }
+
+
+def test_the_report_and_markdown_name_every_path(tiny_result):
+    text = "\n".join(format_report(tiny_result))
+    md = markdown(tiny_result, "python -m monopp.benchmark --quick")
+    for name in tiny_result["inference"]["paths"]:
+        assert name in text and f"| {name} |" in md
+    assert "stage 3 (teacher frozen)" in md and "Measured with `python -m" in md
+    assert "\n\n| path |" in md  # a table starts after a blank line
+    targets = evaluate_targets(tiny_result)
+    assert targets["stage1_ratio"]["target"] == "<= 2.3"
+
+
+def test_cli_rewrites_a_saved_run_and_refuses_bad_arguments(tiny_result, tmp_path, capsys):
+    saved = tmp_path / "run.json"
+    saved.write_text(json.dumps(tiny_result))
+    assert main(["--from-json", str(saved), "--markdown", str(tmp_path / "b.md")]) == 0
+    out = capsys.readouterr().out
+    assert "fastest valid path" in out and (tmp_path / "b.md").read_text().startswith("machine")
+    with pytest.raises(SystemExit) as exit_:
+        main(["--sections", "inference,gpu"])
+    assert exit_.value.code == 2
+    assert "unknown ['gpu']" in capsys.readouterr().err

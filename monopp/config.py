@@ -129,6 +129,9 @@ class ModelConfig:
             default range), which suits scale-less training but is far from metres.
         pose_translation_scale: Multiplier of the pose head's translation output (metres per
             unit); Monodepth2 uses 0.01 for rotation and translation alike.
+        frozen_teacher_precision: "fp32" or "bf16": precision of the frozen teacher's network
+            pass in stage 3 (no gradients; its outputs only feed M_static and L_consist).
+            "bf16" runs it under bfloat16 autocast (CPUs with AMX/AVX512-BF16, CUDA).
     """
 
     mono_encoder_layers: ResNetLayers = 50
@@ -143,6 +146,7 @@ class ModelConfig:
     num_scales: int = 4
     initial_depth: float = 0.0
     pose_translation_scale: float = 0.01
+    frozen_teacher_precision: Literal["fp32", "bf16"] = "fp32"
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ Step (DESIGN.md):
 
 from __future__ import annotations
 
+import contextlib
 import copy
 from dataclasses import dataclass, field
 
@@ -145,6 +146,7 @@ class MonoPP(nn.Module):
         """
         if not self.has_teacher or self.teacher_frozen:
             return
+        self.__dict__.pop("_bf16_cache", None)
         self.frozen_mono_encoder = copy.deepcopy(self.mono_encoder)
         for module in (self.warp_encoder, self.flowscale, self.frozen_mono_encoder):
             module.requires_grad_(False)
@@ -369,13 +371,7 @@ class MonoPP(nn.Module):
         K, normal, height = batch.intrinsics.K, batch.normal, batch.camera_height
         H, W = batch.target.shape[-2:]
         eps = cfg_l.cert_eps_px * W / 640.0
-        frozen = self.teacher_frozen
-        with torch.set_grad_enabled(torch.is_grad_enabled() and not frozen):
-            mono_feats = self.frozen_mono_encoder(batch.target_aug) if frozen else feats
-            per_offset = {}
-            for o in batch.offsets:
-                warped_aug, _ = warp_with_homography(batch.sources_aug[o], homographies[o])
-                per_offset[o] = self.flowscale(mono_feats, self.warp_encoder(warped_aug), W)
+        per_offset = self._teacher_flow(batch, feats, homographies)
         out: list[dict[int, TeacherPair]] = []
         for s in self.scales:
             pairs = {}
@@ -402,6 +398,74 @@ class MonoPP(nn.Module):
             out.append(pairs)
         return out
 
+    def _teacher_flow(self, batch, feats, homographies) -> dict[int, list[Tensor | None]]:
+        """The teacher's signed flow magnitude per source and decoder scale.
+
+        Training teacher: one warping-encoder pass per source, on the student's mono features
+        (shared, with gradients). Frozen teacher (stage 3): no gradients, and one pass over all
+        sources stacked along the batch; with eval-mode BatchNorm every sample is independent
+        of the others, so this equals the per-source passes and runs fewer, larger kernels.
+        ``model.frozen_teacher_precision = "bf16"`` runs that pass under bfloat16 autocast.
+        """
+        W = batch.target.shape[-1]
+        warped = {
+            o: warp_with_homography(batch.sources_aug[o], homographies[o])[0] for o in batch.offsets
+        }
+        if not self.teacher_frozen:
+            return {
+                o: self.flowscale(feats, self.warp_encoder(warped[o]), W) for o in batch.offsets
+            }
+        n, B = len(batch.offsets), batch.target.shape[0]
+        device = batch.target.device
+        if self.cfg.model.frozen_teacher_precision == "bf16":
+            mono_encoder, warp_encoder, flowscale = self._bf16_teacher(device)
+            autocast = torch.autocast(device.type, dtype=torch.bfloat16, cache_enabled=False)
+        else:
+            mono_encoder, warp_encoder, flowscale = (
+                self.frozen_mono_encoder,
+                self.warp_encoder,
+                self.flowscale,
+            )
+            autocast = contextlib.nullcontext()
+        with torch.no_grad(), autocast:
+            mono = mono_encoder(batch.target_aug)
+            stacked = torch.cat([warped[o] for o in batch.offsets])
+            flows = flowscale([f.repeat(n, 1, 1, 1) for f in mono], warp_encoder(stacked), W)
+        return {
+            o: [None if f is None else f[i * B : (i + 1) * B].float() for f in flows]
+            for i, o in enumerate(batch.offsets)
+        }
+
+    def _bf16_teacher(self, device: torch.device) -> tuple[nn.Module, nn.Module, nn.Module]:
+        """bfloat16 copies of the frozen teacher's networks (built once per device).
+
+        The weights are cast once (autocast alone would cast them at every call); the flow
+        heads stay float32, since the signed flow f_min + (f_max - f_min) * sigmoid is a small
+        difference of large numbers that a bf16 logit would round by pixels. The copies are not
+        submodules: checkpoints keep the float32 teacher, and :meth:`load_state_dict` and
+        :meth:`freeze_teacher` drop them.
+        """
+        cached = self.__dict__.get("_bf16_cache")
+        if cached is not None and cached[0] == device:
+            return cached[1]
+        mono = copy.deepcopy(self.frozen_mono_encoder).to(device=device, dtype=torch.bfloat16)
+        warp = copy.deepcopy(self.warp_encoder).to(device=device, dtype=torch.bfloat16)
+        flow = copy.deepcopy(self.flowscale).to(device=device)
+        heads = flow.decoder.heads
+        for key in list(heads.keys()):
+            heads[key] = _Float32(heads[key])
+        for name, module in flow.decoder.named_children():
+            if name != "heads":
+                module.to(dtype=torch.bfloat16)
+        nets = (mono.eval(), warp.eval(), flow.eval())
+        self.__dict__["_bf16_cache"] = (device, nets)
+        return nets
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        """As :meth:`torch.nn.Module.load_state_dict`, dropping the bf16 teacher copies."""
+        self.__dict__.pop("_bf16_cache", None)
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
+
     def _static_mask(self, pairs, depth_mono, target, warped_h, alpha):
         """M_static from the pair whose residual synthesis fits best, per pixel (scale 0)."""
         H, W = target.shape[-2:]
@@ -423,3 +487,15 @@ class MonoPP(nn.Module):
         index = torch.cat(errors, dim=1).argmin(dim=1, keepdim=True)
         depth_pp = torch.cat(candidates, dim=1).gather(1, index)
         return static_mask(depth_mono, depth_pp, self.cfg.loss.static_delta), depth_pp
+
+
+class _Float32(nn.Module):
+    """Runs the wrapped module in float32 with autocast off (its input cast up)."""
+
+    def __init__(self, module: nn.Module):
+        super().__init__()
+        self.module = module
+
+    def forward(self, x: Tensor) -> Tensor:  # noqa: D102
+        with torch.autocast(x.device.type, enabled=False):
+            return self.module(x.float())

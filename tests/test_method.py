@@ -128,3 +128,72 @@ def test_stage1_trains_the_teacher_at_every_scale(batch, monkeypatch):
     out, calls = compare(model, batch, model.cfg.schedule.warmup, monkeypatch)
     assert calls == {"on": 8, "off": 8}
     assert float(out.terms["res"].detach()) != 0 and float(out.terms["pp"].detach()) != 0
+
+
+def _homographies(model, batch):
+    from monopp.geometry import homography
+
+    with torch.no_grad():
+        return {
+            o: homography(
+                batch.intrinsics.K,
+                model.pose_net(batch.target_aug, batch.sources_aug[o], o),
+                batch.normal,
+                batch.camera_height,
+            )
+            for o in batch.offsets
+        }
+
+
+def _per_source_flow(model, batch, homographies):
+    """The frozen teacher's flow computed the plain way: one pass per source."""
+    from monopp.geometry import warp_with_homography
+
+    W = batch.target.shape[-1]
+    with torch.no_grad():
+        mono = model.frozen_mono_encoder(batch.target_aug)
+        return {
+            o: model.flowscale(
+                mono,
+                model.warp_encoder(warp_with_homography(batch.sources_aug[o], homographies[o])[0]),
+                W,
+            )
+            for o in batch.offsets
+        }
+
+
+def test_the_frozen_teacher_runs_all_sources_in_one_pass_with_the_same_flow(frozen_model, batch):
+    homographies = _homographies(frozen_model, batch)
+    stacked = frozen_model._teacher_flow(batch, None, homographies)
+    plain = _per_source_flow(frozen_model, batch, homographies)
+    assert stacked.keys() == plain.keys()
+    for o in plain:
+        for a, b in zip(stacked[o], plain[o], strict=True):
+            assert a.shape == b.shape and a.dtype == torch.float32
+            assert b.abs().max() > 0.1  # a real flow field, not zeros
+            assert torch.allclose(a, b, rtol=1e-5, atol=1e-5), float((a - b).abs().max())
+
+
+def test_a_bf16_frozen_teacher_stays_within_1_percent_of_fp32(frozen_model, batch):
+    import copy
+
+    fast = copy.deepcopy(frozen_model)
+    fast.cfg = config("model.frozen_teacher_precision=bf16")
+    homographies = _homographies(frozen_model, batch)
+    ref = frozen_model._teacher_flow(batch, None, homographies)
+    got = fast._teacher_flow(batch, None, homographies)
+    for o in ref:
+        a, b = got[o][0], ref[o][0]
+        assert a.dtype == torch.float32
+        big = b.abs() > 0.1 * b.abs().max()
+        rel = ((a - b).abs()[big] / b.abs()[big]).median()
+        assert 0 < rel <= 0.01, float(rel)  # it did run in bf16, and stayed within 1 %
+    stage = frozen_model.cfg.schedule.distill
+    frozen_model.eval(), fast.eval()
+    with torch.no_grad():
+        a, b = fast(batch, stage), frozen_model(batch, stage)
+    agree = (a.maps["static_mask"] == b.maps["static_mask"]).float().mean()
+    assert agree >= 0.98, float(agree)
+    for name in ("mono", "consist"):
+        x, y = float(a.terms[name]), float(b.terms[name])
+        assert abs(x - y) <= 0.02 * abs(y), (name, x, y)

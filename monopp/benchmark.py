@@ -144,6 +144,7 @@ def _train_section(s: Settings, device: torch.device, quiet: bool) -> dict[str, 
             layers=s.layers,
             memory=s.memory,
             flops=flops or len(plan) == 1,
+            kinds=_train_kinds(device),
         )
     main = sizes[f"{s.width}x{s.height}"]
     mono, warp, pose = s.layers
@@ -159,10 +160,30 @@ def _train_section(s: Settings, device: torch.device, quiet: bool) -> dict[str, 
         "stage1_ratio": main["stage1_ratio"],
         "stage3_step_s": main["stage3_step_s"],
         "stage3_ratio": main["stage3_ratio"],
-        "peak_mib": {k: main.get(f"{k}_peak_mib") for k in ("baseline", "stage1", "stage3")},
+        **{
+            f"stage3_bf16_{k}": main[f"stage3_bf16_{k}"]
+            for k in ("step_s", "ratio")
+            if f"stage3_bf16_{k}" in main
+        },
+        "peak_mib": {
+            k: main.get(f"{k}_peak_mib") for k in ("baseline", "stage1", "stage3", "stage3_bf16")
+        },
         "flops_ratio": {k: flops.get(f"{k}_ratio") for k in ("stage1", "stage3")},
         "sizes": sizes,
     }
+
+
+def _train_kinds(device: str | torch.device) -> tuple[str, ...]:
+    """The step kinds to time: stage 3 also with a bf16 frozen teacher where bf16 is fast."""
+    from monopp.inference import cpu_has_bf16
+    from monopp.perf.training import STEP_KINDS
+
+    device = torch.device(device)
+    if device.type == "cuda":
+        fast = torch.cuda.is_bf16_supported()
+    else:
+        fast = cpu_has_bf16()
+    return STEP_KINDS + (("stage3_bf16",) if fast else ())
 
 
 def _loader_section(s: Settings, train: dict[str, Any] | None, quiet: bool) -> dict[str, Any]:

@@ -162,14 +162,17 @@ def test_baseline_step_and_peak_memory():
     assert peak is not None and peak > sum(p.numel() * 4 for p in net.parameters())  # grads
 
 
-def test_stage3_steps_train_the_student_only():
+@pytest.mark.parametrize("kind", ["stage3", "stage3_bf16"])
+def test_stage3_steps_train_the_student_only(kind):
     cfg = monopp_config(H, W, 18, 18, 18)
-    runners = make_runners(cfg, kinds=("stage3",))
-    model = runners["stage3"].module
-    before = {k: v.clone() for k, v in model.flowscale.state_dict().items()}
-    runners["stage3"].step(synthetic_batch(H, W, 1))
+    runners = make_runners(cfg, kinds=(kind,))
+    model = runners[kind].module
+    assert model.cfg.model.frozen_teacher_precision == ("bf16" if kind.endswith("bf16") else "fp32")
+    before = {k: v.clone() for k, v in model.state_dict().items() if "flowscale" in k}
+    runners[kind].step(synthetic_batch(H, W, 1))
     assert model.teacher_frozen
-    assert all(torch.equal(before[k], v) for k, v in model.flowscale.state_dict().items())
+    after = model.state_dict()
+    assert all(torch.equal(v, after[k]) and v.dtype == after[k].dtype for k, v in before.items())
 
 
 TINY = Settings.quick(
@@ -213,12 +216,17 @@ def test_a_quick_run_has_the_documented_json(tiny_result):
     assert inf["best_ratio"] == inf["paths"][inf["best_path"]]["ratio"]
     assert inf["infer_default"] == auto_paths("cpu")[0]
     train = r["train"]
-    for stage in ("stage1", "stage3"):
+    from monopp.inference import cpu_has_bf16
+
+    bf16 = ("stage3_bf16",) if cpu_has_bf16() else ()  # timed where bf16 is native
+    assert ("stage3_bf16_ratio" in train) == bool(bf16)
+    for stage in ("stage1", "stage3", *bf16):
         assert train[f"{stage}_ratio"] == pytest.approx(
             train[f"{stage}_step_s"] / train["baseline_step_s"]
         )
-        assert train["flops_ratio"][stage] > 1
         assert train["peak_mib"][stage] > 0
+    for stage in ("stage1", "stage3"):
+        assert train["flops_ratio"][stage] > 1
     assert train["flops_ratio"]["stage1"] > train["flops_ratio"]["stage3"]
     loader = r["loader"]
     assert loader["samples_per_s"] > 0 and "synthetic" in loader["source"]
@@ -230,7 +238,7 @@ def test_a_quick_run_has_the_documented_json(tiny_result):
         "stage1_ratio",
         "stage3_ratio",
         "loader_ratio",
-    }
+    } | {f"{k}_ratio" for k in bf16}
 
 
 def test_the_report_and_markdown_name_every_path(tiny_result):

@@ -99,9 +99,9 @@ def evaluate_targets(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
             "met": inf["best_ratio"] >= bound,
         }
     train = result.get("train") or {}
-    for stage in ("stage1", "stage3"):
+    for stage in ("stage1", "stage3", "stage3_bf16"):
         if train.get(f"{stage}_ratio") is not None:
-            bound = TARGETS[f"{stage}_ratio_max"]
+            bound = TARGETS[f"{stage.removesuffix('_bf16')}_ratio_max"]
             value = train[f"{stage}_ratio"]
             out[f"{stage}_ratio"] = {"value": value, "target": f"<= {bound}", "met": value <= bound}
     loader = result.get("loader") or {}
@@ -185,7 +185,7 @@ def _train_rows(train: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     header = ["size", "batch", "step", "s/step", "x baseline", "samples/s", "peak MiB", "state MiB"]
     rows = []
     for key, t in train.get("sizes", {}).items():
-        for kind in ("baseline", "stage1", "stage3"):
+        for kind in ("baseline", "stage1", "stage3", "stage3_bf16"):
             if f"{kind}_step_s" not in t:
                 continue
             flops = t.get("flops", {}).get(f"{kind}_ratio")
@@ -197,7 +197,8 @@ def _train_rows(train: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
                     key,
                     str(t["batch_size"]),
                     {"baseline": "baseline (Monodepth2)", "stage1": "stage 1 (teacher trains)",
-                     "stage3": "stage 3 (teacher frozen)"}[kind],
+                     "stage3": "stage 3 (teacher frozen)",
+                     "stage3_bf16": "stage 3, frozen teacher in bf16"}[kind],
                     _f(t[f"{kind}_step_s"], 3),
                     ratio,
                     _f(t[f"{kind}_samples_per_s"], 2),

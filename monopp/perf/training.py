@@ -17,6 +17,7 @@ state, which are reported separately).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import statistics
 import sys
@@ -51,6 +52,8 @@ __all__ = [
 ]
 
 STEP_KINDS = ("baseline", "stage1", "stage3")
+EXTRA_KINDS = ("stage3_bf16",)
+"""Measured on request: stage 3 with ``model.frozen_teacher_precision = "bf16"``."""
 
 
 def synthetic_batch(height: int, width: int, batch_size: int = 1, seed: int = 0) -> Batch:
@@ -192,7 +195,8 @@ def make_runners(
         cfg: MonoPP's config (its model and loss sections; the baseline uses its depth
             range, encoder depths and scale count).
         device: Where the networks live.
-        kinds: Which of "baseline", "stage1", "stage3" to build.
+        kinds: Which of "baseline", "stage1", "stage3", "stage3_bf16" (stage 3 with the
+            frozen teacher in bfloat16) to build.
         seed: Initialisation seed (every kind starts from the same draw).
     """
     m, lr = cfg.model, cfg.optim.learning_rate
@@ -209,8 +213,11 @@ def make_runners(
                 cfg.loss.disp_smoothness,
             ).to(device)
             params, loss = list(net.parameters()), net.forward
-        elif kind in ("stage1", "stage3"):
-            net = MonoPP(cfg).to(device)
+        elif kind in ("stage1", "stage3", "stage3_bf16"):
+            if kind == "stage3_bf16":
+                net = MonoPP(_with_model(cfg, frozen_teacher_precision="bf16")).to(device)
+            else:
+                net = MonoPP(cfg).to(device)
             if kind == "stage1":
                 stage = cfg.schedule.warmup
                 params = net.student_parameters() + net.teacher_parameters()
@@ -220,9 +227,14 @@ def make_runners(
                 params = net.student_parameters()
             loss = _monopp_loss(net, stage)
         else:
-            raise ValueError(f"unknown step kind {kind!r}; known: {', '.join(STEP_KINDS)}")
+            known = ", ".join(STEP_KINDS + EXTRA_KINDS)
+            raise ValueError(f"unknown step kind {kind!r}; known: {known}")
         runners[kind] = StepRunner(kind, net, torch.optim.Adam(params, lr=lr), loss)
     return runners
+
+
+def _with_model(cfg: Config, **changes: Any) -> Config:
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **changes))
 
 
 def _sync(device: torch.device) -> None:

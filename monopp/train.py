@@ -251,9 +251,12 @@ def _train(cfg, args, overrides: list[str]) -> int:
     _check_writable(run_dir)
     try:
         if cfg.data.dataset == "synthetic":
-            from monopp.data.synthetic import ensure_dataset
+            from monopp.data.synthetic import ensure_dataset, wait_for_dataset
 
-            ensure_dataset(cfg.data)
+            if int(os.environ.get("RANK", "0")) == 0:
+                ensure_dataset(cfg.data)
+            else:  # torchrun: rank 0 generates, the others wait for it
+                wait_for_dataset(cfg.data, timeout_s=cfg.train.ddp_timeout_s)
         train_set = build_dataset(cfg.data, mode="train")
         if not Path(cfg.data.data_path).is_dir():
             raise UsageError(f"data.data_path '{cfg.data.data_path}' is not a folder")

@@ -379,6 +379,18 @@ def _minutes(seconds: float | None) -> str:
     return "n/a" if seconds is None else f"{seconds / 60:.1f} min"
 
 
+def _model_label(run: Path) -> str:
+    """The run's name: full MonoPP with every Table 3 component, else what it trained without."""
+    from monopp.config import load_config
+
+    try:
+        flags = ablation_flags(load_config([run / "config.yaml"]))
+    except Exception:  # noqa: BLE001 - no readable config: the plain name
+        return "MonoPP"
+    off = [name for name in ABLATION_COLUMNS if not flags[name]]
+    return "full MonoPP" if not off else f"MonoPP without {', '.join(off)}"
+
+
 def _flags_text(run: Path) -> str:
     """The Table 3 components a run trained with, from its saved config."""
     from monopp.config import load_config
@@ -559,7 +571,7 @@ def write_report(args, run: Path, checkpoint: Path) -> Path:
         kitti = run_kitti(checkpoint, Path(args.kitti), run, out, args.kitti_frames)
 
     tol, factor = args.ratio_tolerance, args.abs_rel_factor
-    models = [("full MonoPP", run, check_metric_claim(summary, tol, factor))]
+    models = [(_model_label(run), run, check_metric_claim(summary, tol, factor))]
     if control is not None:
         models.append(("control", Path(args.control), check_metric_claim(control, tol, factor)))
     full = models[0][2]

@@ -33,9 +33,9 @@ lint: $(STAMP)
 
 # make demo: train MonoPP on the synthetic world (generated into data/synthetic at first use,
 # reused afterwards), evaluate it, train and evaluate the control without the teacher and
+# L_homo, and write runs/demo/report.md (with real KITTI frames when ../shared/data has them).
 # The demo model is the paper's "w/o L_consist" row (Table 3): in a CPU-sized budget L_consist
 # moved the student's scale (README "The demo"; scripts/synthetic_study.py measures both).
-# L_homo, and write runs/demo/report.md (with real KITTI frames when ../shared/data has them).
 # Each line below is a command to copy; DEMO_START times the whole demo, install included.
 DEMO_START := $(shell date +%s)
 DEMO_EVAL  := --split synthetic --data-path data/synthetic --scaling both

@@ -1,6 +1,9 @@
 # The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages, ~10 min.
 # The dataset is generated into data/synthetic at first use and reused afterwards.
-# Run: python -m monopp.train --config configs/synthetic_demo.yaml   (or: make demo)
+# This file alone is the full model (the study's last row). `make demo` stacks
+# configs/ablations/no_consist.yaml on it: in this budget L_consist moves the student's
+# scale (README "The demo").
+# Run: python -m monopp.train --config configs/synthetic_demo.yaml [--config configs/ablations/no_consist.yaml]
 #
 # What differs from the paper's KITTI recipe, and why (measured, see README "The demo"):
 # the budget is ~300 steps instead of ~80k, from scratch instead of ImageNet weights.

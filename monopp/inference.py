@@ -24,6 +24,7 @@ from torch import Tensor, nn
 
 from monopp.config import Config, config_from_dict
 from monopp.networks import DepthDecoder, ResNetEncoder, disp_to_depth
+from monopp.networks.precision import Float32
 from monopp.utils.checkpoint import CheckpointError, load_checkpoint
 
 __all__ = [
@@ -222,18 +223,6 @@ def fold_batchnorm(module: nn.Module) -> nn.Module:
     return module
 
 
-class _Float32(nn.Module):
-    """Runs the wrapped module in float32 with autocast off (inputs cast up)."""
-
-    def __init__(self, module: nn.Module):
-        super().__init__()
-        self.module = module
-
-    def forward(self, x: Tensor) -> Tensor:  # noqa: D102
-        with torch.autocast(x.device.type, enabled=False):
-            return self.module(x.float())
-
-
 class DepthRunner(nn.Module):
     """A :class:`DepthModel` run along one :class:`InferencePath`; float32 metres out.
 
@@ -260,7 +249,7 @@ class DepthRunner(nn.Module):
             fp32_heads = copy.deepcopy(net.depth_decoder.heads)
             net = (copy.deepcopy(net) if net is model else net).to(path.autocast)
             for key, head in fp32_heads.items():
-                net.depth_decoder.heads[key] = _Float32(head)
+                net.depth_decoder.heads[key] = Float32(head)
         if path.channels_last:
             net = net.to(memory_format=torch.channels_last)
         self.model = net

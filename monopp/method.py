@@ -49,6 +49,7 @@ from monopp.losses import (
     static_mask,
 )
 from monopp.networks import DepthDecoder, FlowscaleDecoder, PoseNet, ResNetEncoder, disp_to_depth
+from monopp.networks.precision import Float32
 
 __all__ = ["MonoPP", "StepOutput", "TERM_NAMES"]
 
@@ -453,7 +454,7 @@ class MonoPP(nn.Module):
         flow = copy.deepcopy(self.flowscale).to(device=device)
         heads = flow.decoder.heads
         for key in list(heads.keys()):
-            heads[key] = _Float32(heads[key])
+            heads[key] = Float32(heads[key])
         for name, module in flow.decoder.named_children():
             if name != "heads":
                 module.to(dtype=torch.bfloat16)
@@ -487,15 +488,3 @@ class MonoPP(nn.Module):
         index = torch.cat(errors, dim=1).argmin(dim=1, keepdim=True)
         depth_pp = torch.cat(candidates, dim=1).gather(1, index)
         return static_mask(depth_mono, depth_pp, self.cfg.loss.static_delta), depth_pp
-
-
-class _Float32(nn.Module):
-    """Runs the wrapped module in float32 with autocast off (its input cast up)."""
-
-    def __init__(self, module: nn.Module):
-        super().__init__()
-        self.module = module
-
-    def forward(self, x: Tensor) -> Tensor:  # noqa: D102
-        with torch.autocast(x.device.type, enabled=False):
-            return self.module(x.float())

@@ -15,22 +15,20 @@ def tiny(path, *overrides):
 
 def test_a_waiting_rank_returns_once_the_generating_rank_has_finished(tmp_path):
     cfg = tiny(tmp_path / "world")
-    finished = {}
 
     def rank0():
         time.sleep(0.3)  # the waiting rank starts first and finds nothing
         ensure_dataset(cfg, quiet=True)
-        finished["at"] = time.monotonic()
 
     worker = threading.Thread(target=rank0)
     worker.start()
     root = wait_for_dataset(cfg, timeout_s=120, poll_s=0.05)
-    returned = time.monotonic()
+    # counted before rank 0 is joined: the wait ended only once every frame was written
+    frames = sorted((root / "2011_01_01").glob("*/image_02/data/*.png"))
+    depths = sorted((root / "2011_01_01").glob("*/proj_depth/groundtruth/image_02/*.png"))
     worker.join()
     assert root == tmp_path / "world"
-    assert returned >= finished["at"] - 0.05  # not before the info file said complete
-    frames = sorted((root / "2011_01_01").glob("*/image_02/data/*.png"))
-    assert len(frames) == 4 * 6  # every frame of the 4 sequences is there
+    assert len(frames) == len(depths) == 4 * 6  # every frame of the 4 sequences
     assert wait_for_dataset(cfg, timeout_s=0) == root  # complete: no wait at all
 
 

@@ -14,13 +14,19 @@ Output (``--out``), one entry per frame t whose neighbours t - gap and t + gap e
     <city>/<city>_<seq>_<frame>_cam.txt  "fx,0,cx,0,fy,cy,0,0,1" of one frame: the first
                                          (sorted) camera json of the sequence, scaled by
                                          W / 2048 and H / 1024 (the crop leaves cy alone)
+    <city>/<city>_<seq>_<frame>_camera.json
+                                         that same camera json, copied unchanged: the loader
+                                         reads the triplet's camera height (extrinsic z) and
+                                         pitch / roll from it (PROTOCOL F.2; the cities differ:
+                                         1.22 m at 0.038 rad or 1.18 m at 0.05 rad)
     prepare_info.json                    the settings used (JPEG quality and chroma
                                          subsampling, resize filter, sizes, gap, counts)
 
 PIL replaces SciPy's removed ``imresize`` / ``imsave``; the reference wrote JPEGs with PIL's
 default quality 75 (our default too, recorded in prepare_info.json). The run is resumable:
-existing outputs are kept unless ``--overwrite``. Exit status 0 done, 1 a frame failed,
-2 usage error.
+existing outputs are kept unless ``--overwrite``; a triplet written before the camera json was
+copied gets only its ``_camera.json`` added. A camera json without extrinsic z, pitch and roll
+fails its frames. Exit status 0 done, 1 a frame failed, 2 usage error.
 """
 
 from __future__ import annotations
@@ -116,16 +122,49 @@ def _write_atomic(path: Path, write) -> None:
         raise
 
 
+def read_camera(path: str | Path) -> tuple[bytes, dict]:
+    """The bytes and the parsed content of a camera json whose extrinsic has z, pitch, roll.
+
+    Raises:
+        OSError: Unreadable file.
+        ValueError: Not json, or extrinsic z / pitch / roll absent or not numbers.
+    """
+    raw = Path(path).read_bytes()
+    data = json.loads(raw)
+    extrinsic = data.get("extrinsic") if isinstance(data, dict) else None
+    absent = [
+        key
+        for key in ("z", "pitch", "roll")
+        if not isinstance(extrinsic, dict)
+        or isinstance(extrinsic.get(key), bool)
+        or not isinstance(extrinsic.get(key), (int, float))
+    ]
+    if absent:
+        raise ValueError(f"camera json {path} has no numeric extrinsic {', '.join(absent)}")
+    return raw, data
+
+
 def process(
     job: dict, out: str, width: int, height: int, crop: float, quality: int, overwrite: bool
 ) -> str:
-    """Write one triplet image and its intrinsics; returns "written", "kept" or an error."""
+    """Write one triplet image, its intrinsics and its camera json.
+
+    Returns:
+        "written", "kept", "camera added" (an existing triplet got its missing camera json)
+        or "error: ...".
+    """
     folder = Path(out) / job["city"]
     image_path = folder / f"{job['stem']}.jpg"
     cam_path = folder / f"{job['stem']}_cam.txt"
-    if not overwrite and image_path.is_file() and cam_path.is_file():
+    camera_path = folder / f"{job['stem']}_camera.json"
+    done = image_path.is_file() and cam_path.is_file()
+    if not overwrite and done and camera_path.is_file():
         return "kept"
     try:
+        camera_bytes, camera_json = read_camera(job["camera"])
+        if not overwrite and done:
+            _write_atomic(camera_path, lambda p: Path(p).write_bytes(camera_bytes))
+            return "camera added"
         rows = int(height * crop)
         parts = []
         size = None
@@ -141,7 +180,7 @@ def process(
         triplet = Image.new("RGB", (3 * width, rows))
         for k, part in enumerate(parts):
             triplet.paste(part, (k * width, 0))
-        camera = json.loads(Path(job["camera"]).read_text())["intrinsic"]
+        camera = camera_json["intrinsic"]
         zoom_x, zoom_y = width / size[0], height / size[1]
         values = [
             camera["fx"] * zoom_x,
@@ -159,7 +198,8 @@ def process(
         _write_atomic(
             cam_path, lambda p: Path(p).write_text(",".join(f"{v:f}" for v in values) + "\n")
         )
-    except (OSError, ValueError, KeyError) as error:
+        _write_atomic(camera_path, lambda p: Path(p).write_bytes(camera_bytes))
+    except (OSError, ValueError, KeyError, TypeError) as error:
         return f"error: {job['stem']}: {error}"
     return "written"
 
@@ -237,6 +277,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "targets": len(jobs),
         "written": counts["written"],
         "kept": counts["kept"],
+        "camera_added": counts["camera added"],
+        "camera_file": "<stem>_camera.json: the sequence's first camera json, copied unchanged",
         "errors": len(errors),
         "sequences_without_camera": len(problems),
     }
@@ -248,7 +290,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: {error}", file=sys.stderr)
     print(
         f"{len(jobs)} targets: {counts['written']} written, {counts['kept']} kept, "
-        f"{len(errors)} failed; JPEG quality {args.quality} -> {out}"
+        f"{counts['camera added']} given their camera json, {len(errors)} failed; "
+        f"JPEG quality {args.quality} -> {out}"
     )
     return 1 if errors else 0
 

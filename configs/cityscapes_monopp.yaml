@@ -7,8 +7,9 @@ data:
   height: 192                # pixels, multiple of 32
   width: 512
   source_frames: [-1, 1]
-  camera_height: 1.22        # metres, Cityscapes camera above the road
-  camera_pitch_deg: 2.18     # degrees, positive = looking down
+  cityscapes_camera: per_image  # height / pitch / roll from each triplet's <stem>_camera.json
+  camera_height: 1.22        # metres; the Cityscapes readers use it only with
+  camera_pitch_deg: 2.18     # cityscapes_camera: config (degrees, positive = looking down)
   intrinsics: calib          # K from each recording's calibration file
 
 model:

@@ -74,6 +74,10 @@ class DataConfig:
             scale.
         camera_pitch_deg: Camera pitch in degrees, positive = the camera looks down; (-30, 30).
         camera_roll_deg: Camera roll in degrees; (-30, 30).
+        cityscapes_camera: Where the Cityscapes readers take each image's camera height,
+            pitch and roll from: "per_image" = its camera json (a missing one is an error
+            naming the file); "config" = ``camera_height`` / ``camera_pitch_deg`` /
+            ``camera_roll_deg`` for every image.
         intrinsics: "fixed" = the KITTI normalised K for every image; "calib" = the
             per-recording calibration file.
         num_workers: Data loader worker processes (0 = load in the main process).
@@ -97,6 +101,9 @@ class DataConfig:
     camera_height: float = 1.65
     camera_pitch_deg: float = 0.0
     camera_roll_deg: float = 0.0
+    # Cityscapes: "per_image" reads <stem>_camera.json (never a silent default); "config" uses
+    # the three camera_* values above for every image.
+    cityscapes_camera: Literal["per_image", "config"] = "per_image"
     intrinsics: Literal["fixed", "calib"] = "fixed"
     num_workers: int = 4
     flip_prob: float = 0.5

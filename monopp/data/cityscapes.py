@@ -3,8 +3,9 @@
 Training / validation read the preprocessed triplets (``scripts/prepare_cityscapes.py`` or the
 SfMLearner layout)::
 
-    <data_path>/<city>/<stem>.jpg       frames t-2 | t | t+2 side by side (3W x H, 1024x384)
-    <data_path>/<city>/<stem>_cam.txt   "fx,0,cx,0,fy,cy,0,0,1": K in pixels of one W x H frame
+    <data_path>/<city>/<stem>.jpg          frames t-2 | t | t+2 side by side (3W x H, 1024x384)
+    <data_path>/<city>/<stem>_cam.txt      "fx,0,cx,0,fy,cy,0,0,1": K in pixels of one W x H frame
+    <data_path>/<city>/<stem>_camera.json  the Cityscapes camera json of the triplet
 
 The left third is source -1, the middle the target, the right third source +1. Evaluation
 (:class:`CityscapesEvalDataset`) reads the test set::
@@ -12,11 +13,17 @@ The left third is source -1, the middle the target, the right third source +1. E
     <data_path>/leftImg8bit/test/<city>/<stem>_leftImg8bit.png    cropped to the top 3/4
     <data_path>/camera_trainvaltest/camera/test/<city>/<stem>_camera.json   (or camera/test/...)
 
-Camera height, pitch and roll come from the Cityscapes camera json of the frame when it can be
-found (extrinsic z = height above the ground, pitch and roll in radians), else from the settings
-(default 1.22 m, 2.18 deg). For a preprocessed stem without its own json (the sequence package
-has jsons only for annotated frames) the first json of the same city and sequence is used, as in
-the preprocessing.
+Camera height, pitch and roll are read per image from its Cityscapes camera json (extrinsic
+z = height above the ground, pitch and roll in radians; PROTOCOL F.2): the two calibrations
+(1.22 m at 0.038 rad, 1.18 m at 0.05 rad) must not be mixed up. A triplet's json is
+``<city>/<stem>_camera.json`` beside it (``scripts/prepare_cityscapes.py`` writes it: the first
+json of the sequence, the same one its ``_cam.txt`` came from), else
+``{camera_trainvaltest/camera,camera}/{train,val,test}/<city>/<stem>_camera.json`` under the
+data root (the synthetic layout). A missing json, or one without z, pitch or roll, is a
+:class:`DataError` naming the file, unless ``camera_source="config"``
+(``data.cityscapes_camera: config``) says to use the configured height / pitch / roll for every
+image. The test images always need their json for K; ``camera_source`` only decides where
+their height / pitch / roll come from.
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ from monopp.data.transforms import Augmentation, make_sample
 from monopp.geometry import Intrinsics
 
 __all__ = [
+    "CAMERA_SOURCES",
     "CityscapesEvalDataset",
     "CityscapesPreprocessedDataset",
     "depth_from_disparity",
@@ -49,12 +57,18 @@ __all__ = [
 CAMERA_ROOTS = ("camera_trainvaltest/camera", "camera")
 """Folders (relative to the data root) searched for ``<split>/<city>/<stem>_camera.json``."""
 
+CAMERA_SOURCES = ("per_image", "config")
+"""Where height / pitch / roll come from: each image's camera json, or the configured values."""
 
-def read_cityscapes_camera(path: str | Path) -> dict[str, float]:
+
+def read_cityscapes_camera(path: str | Path, require_angles: bool = False) -> dict[str, float]:
     """Read a Cityscapes ``*_camera.json``.
 
     Args:
         path: The json file.
+        require_angles: Refuse a json without extrinsic pitch or roll (the loaders, which build
+            the road normal from them); False reads an absent angle as 0 (the GT export,
+            which needs only fx and the baseline).
 
     Returns:
         {"fx", "fy", "u0", "v0" (pixels), "baseline" (m), "camera_height" (extrinsic z, m),
@@ -67,6 +81,13 @@ def read_cityscapes_camera(path: str | Path) -> dict[str, float]:
     try:
         data = json.loads(path.read_text())
         ext, intr = data["extrinsic"], data["intrinsic"]
+        if require_angles:
+            absent = [key for key in ("pitch", "roll") if key not in ext]
+            if absent:
+                raise DataError(
+                    f"Cityscapes camera file {path} has no extrinsic {' or '.join(absent)} "
+                    f"(radians; needed for the road normal)"
+                )
         return {
             "fx": float(intr["fx"]),
             "fy": float(intr["fy"]),
@@ -172,40 +193,32 @@ def depth_from_disparity(disparity_png: str | Path, fx: float, baseline: float) 
     return depth.astype(np.float32)
 
 
-class _CameraLookup:
-    """Camera height / pitch / roll per stem from the jsons, cached per sequence."""
-
-    def __init__(self, root: Path, default: tuple[float, float, float]):
-        self.root, self.default = root, default
-        self._cache: dict[tuple[str, str], Path | None] = {}
-
-    def __call__(self, city: str, stem: str) -> tuple[float, float, float]:
-        path = find_camera_json(self.root, city, stem, same_sequence=False)
-        if path is None:
-            key = (city, "_".join(stem.split("_")[:2]))
-            if key not in self._cache:
-                self._cache[key] = find_camera_json(self.root, city, stem)
-            path = self._cache[key]
-        if path is None:
-            return self.default
-        cam = read_cityscapes_camera(path)
-        return cam["camera_height"], cam["pitch_deg"], cam["roll_deg"]
+def _check_camera_source(camera_source: str) -> str:
+    if camera_source not in CAMERA_SOURCES:
+        raise ValueError(
+            f"camera_source must be one of {CAMERA_SOURCES} (data.cityscapes_camera), "
+            f"got {camera_source!r}"
+        )
+    return camera_source
 
 
 class CityscapesPreprocessedDataset(Dataset):
     """Preprocessed Cityscapes triplets (PROTOCOL E.3) as :class:`monopp.batch.Sample` objects.
 
     Args:
-        data_path: Folder of ``<city>/<stem>.jpg`` and ``<stem>_cam.txt`` (camera jsons are
-            searched under it too).
+        data_path: Folder of ``<city>/<stem>.jpg``, ``<stem>_cam.txt`` and
+            ``<stem>_camera.json`` (camera jsons are also searched in the camera folders under
+            it).
         split_file: Split file with ``city stem`` lines.
         height: Training height in pixels.
         width: Training width in pixels.
         source_frames: Source offsets, a subset of (-1, 1).
         mode: "train" (augmented) or "val".
-        camera_height: Camera height in metres when no json is found.
-        camera_pitch_deg: Pitch in degrees when no json is found.
-        camera_roll_deg: Roll in degrees when no json is found.
+        camera_height: Camera height in metres of every image (``camera_source="config"``).
+        camera_pitch_deg: Pitch in degrees of every image (``camera_source="config"``).
+        camera_roll_deg: Roll in degrees of every image (``camera_source="config"``).
+        camera_source: "per_image": height / pitch / roll from each triplet's camera json (a
+            missing one is a DataError); "config": the three values above for every image.
         flip_prob: Flip probability (mode "train").
         color_jitter_prob: Colour-jitter probability (mode "train").
         brightness: Jitter brightness strength.
@@ -226,6 +239,7 @@ class CityscapesPreprocessedDataset(Dataset):
         camera_height: float = 1.22,
         camera_pitch_deg: float = 2.18,
         camera_roll_deg: float = 0.0,
+        camera_source: str = "per_image",
         flip_prob: float = 0.5,
         color_jitter_prob: float = 0.5,
         brightness: float = 0.2,
@@ -244,6 +258,7 @@ class CityscapesPreprocessedDataset(Dataset):
                 f"preprocessed Cityscapes triplets hold the offsets -1 and +1 only, "
                 f"got source_frames={list(self.source_frames)}"
             )
+        self.camera_source = _check_camera_source(camera_source)
         self.data_path = Path(data_path)
         self.split_file = Path(split_file)
         self.items: list[CityscapesItem] = parse_cityscapes_split(split_file)
@@ -257,8 +272,10 @@ class CityscapesPreprocessedDataset(Dataset):
             saturation=saturation,
             hue=hue,
         )
-        self.cameras = _CameraLookup(
-            self.data_path, (float(camera_height), float(camera_pitch_deg), float(camera_roll_deg))
+        self.configured_camera = (
+            float(camera_height),
+            float(camera_pitch_deg),
+            float(camera_roll_deg),
         )
 
     def __len__(self) -> int:
@@ -268,13 +285,50 @@ class CityscapesPreprocessedDataset(Dataset):
         """The triplet image of an item."""
         return self.data_path / item.city / f"{item.stem}.{self.image_ext}"
 
+    def camera_path(self, item: CityscapesItem) -> Path:
+        """The camera json of an item.
+
+        ``<city>/<stem>_camera.json`` beside the triplet, else the stem's json in the camera
+        folders (the synthetic layout); the path beside the triplet when neither exists.
+        """
+        beside = self.data_path / item.city / f"{item.stem}_camera.json"
+        if beside.is_file():
+            return beside
+        found = find_camera_json(self.data_path, item.city, item.stem, same_sequence=False)
+        return found if found is not None else beside
+
     def required_files(self, index: int) -> list[tuple[str, Path]]:
         """The files item ``index`` needs."""
         item = self.items[index]
-        return [
+        files = [
             ("triplet", self.image_path(item)),
             ("intrinsics", self.data_path / item.city / f"{item.stem}_cam.txt"),
         ]
+        if self.camera_source == "per_image":
+            files.append(("camera", self.camera_path(item)))
+        return files
+
+    def camera(self, index: int) -> tuple[float, float, float]:
+        """(height in m, pitch in degrees, roll in degrees) of item ``index``.
+
+        Raises:
+            DataError: ``camera_source`` "per_image" and the item's camera json is missing or
+                lacks z, pitch or roll.
+        """
+        if self.camera_source == "config":
+            return self.configured_camera
+        item = self.items[index]
+        path = self.camera_path(item)
+        if not path.is_file():
+            raise DataError(
+                f"missing camera file {path} (needed by {item.line.where} {item.line.text!r}); "
+                f"scripts/prepare_cityscapes.py writes <stem>_camera.json beside each triplet "
+                f"(rerun it on the same --out to add them), or set data.cityscapes_camera: "
+                f"config to use data.camera_height / camera_pitch_deg / camera_roll_deg for "
+                f"every image"
+            )
+        cam = read_cityscapes_camera(path, require_angles=True)
+        return cam["camera_height"], cam["pitch_deg"], cam["roll_deg"]
 
     def __getitem__(self, index: int) -> Sample:
         item = self.items[index]
@@ -294,7 +348,7 @@ class CityscapesPreprocessedDataset(Dataset):
         }
         K = read_cam_txt(self.data_path / item.city / f"{item.stem}_cam.txt", where)
         intrinsics = Intrinsics(torch.as_tensor(K, dtype=torch.float32)[None], h, w)
-        camera_height, pitch, roll = self.cameras(item.city, item.stem)
+        camera_height, pitch, roll = self.camera(index)
         aug = Augmentation.draw(**self.augment) if self.mode == "train" else Augmentation()
         return make_sample(
             frames,
@@ -320,6 +374,12 @@ class CityscapesEvalDataset(Dataset):
         gt_dir: Folder of ``{i:03d}_depth.npy`` GT maps (line i); default: ``gt_depths`` beside
             the split file. Used when present.
         load_depth: Read the GT maps when present.
+        camera_height: Camera height in metres of every image (``camera_source="config"``).
+        camera_pitch_deg: Pitch in degrees of every image (``camera_source="config"``).
+        camera_roll_deg: Roll in degrees of every image (``camera_source="config"``).
+        camera_source: "per_image": height / pitch / roll from each image's camera json;
+            "config": the three values above. K always comes from the json, so a missing
+            json is a DataError either way.
     """
 
     def __init__(
@@ -330,7 +390,17 @@ class CityscapesEvalDataset(Dataset):
         width: int = 512,
         gt_dir: str | Path | None = None,
         load_depth: bool = True,
+        camera_height: float = 1.22,
+        camera_pitch_deg: float = 2.18,
+        camera_roll_deg: float = 0.0,
+        camera_source: str = "per_image",
     ):
+        self.camera_source = _check_camera_source(camera_source)
+        self.configured_camera = (
+            float(camera_height),
+            float(camera_pitch_deg),
+            float(camera_roll_deg),
+        )
         self.data_path = Path(data_path)
         self.split_file = Path(split_file)
         self.items: list[CityscapesItem] = parse_cityscapes_split(split_file)
@@ -373,7 +443,11 @@ class CityscapesEvalDataset(Dataset):
         camera_path = self.camera_path(item)
         if not camera_path.is_file():
             raise DataError(f"missing camera file {camera_path} (needed by {where})")
-        cam = read_cityscapes_camera(camera_path)
+        cam = read_cityscapes_camera(camera_path, require_angles=self.camera_source == "per_image")
+        if self.camera_source == "config":
+            camera_height, pitch, roll = self.configured_camera
+        else:
+            camera_height, pitch, roll = cam["camera_height"], cam["pitch_deg"], cam["roll_deg"]
         K = torch.tensor([[cam["fx"], 0.0, cam["u0"]], [0.0, cam["fy"], cam["v0"]], [0, 0, 1]])
         intrinsics = Intrinsics(K[None], full_h, full_w).cropped(0, 0, crop_h, full_w)
         depth = None
@@ -385,9 +459,9 @@ class CityscapesEvalDataset(Dataset):
             intrinsics,
             self.height,
             self.width,
-            cam["camera_height"],
-            cam["pitch_deg"],
-            cam["roll_deg"],
+            camera_height,
+            pitch,
+            roll,
             name=item.line.text,
             depth_gt=depth,
         )

@@ -106,13 +106,19 @@ def build_dataset(
 
         if mode == "test":
             return CityscapesEvalDataset(
-                cfg.data_path, path, load_depth=load_depth is not False, **size
+                cfg.data_path,
+                path,
+                load_depth=load_depth is not False,
+                camera_source=cfg.cityscapes_camera,
+                **size,
+                **camera,
             )
         return CityscapesPreprocessedDataset(
             cfg.data_path,
             path,
             source_frames=cfg.source_frames,
             mode=mode,
+            camera_source=cfg.cityscapes_camera,
             **size,
             **camera,
             **augment,

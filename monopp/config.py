@@ -326,6 +326,11 @@ class TrainConfig:
     precision: Literal["fp32", "bf16", "fp16"] = "fp32"
     sync_batchnorm: bool = False
     ddp_timeout_s: int = 600
+        select_best: How checkpoints/best.pt is chosen among the validated epochs.
+            "self_supervised" (default): the lowest validation L_mono + L_homo, both computed
+            the same way in every epoch (no M_static, the configured flat mask), so no ground
+            truth is used. "val_abs_rel": the lowest metric AbsRel against the validation
+            ground truth (uses GT; said in the console, selection.json and best.pt).
     max_nonfinite_steps: int = 10
 
 
@@ -340,6 +345,7 @@ class Config:
         schedule: The training stages with their loss weights.
         optim: The optimiser.
         train: Seed, device, run folder, logging and checkpointing.
+    select_best: Literal["self_supervised", "val_abs_rel"] = "self_supervised"
     """
 
     data: DataConfig = field(default_factory=DataConfig)

@@ -195,6 +195,8 @@ def _evaluate_depth(args, device) -> int:
     what = args.ext_disp if args.ext_disp else args.checkpoint
     if not args.quiet:
         print(f"evaluating {what} on {args.split} ({len(dataset)} images, GT: {gt_source})")
+        if model is not None:
+            print(_describe_checkpoint(model.checkpoint_info))
     predictions = ev.predictions_from_model(
         model,
         dataset,
@@ -221,11 +223,30 @@ def _evaluate_depth(args, device) -> int:
         scale=scale,
         skipped=skipped,
     )
+    if model is not None:
+        summary["checkpoint_info"] = model.checkpoint_info
     output = Path(args.output) if args.output else _default_output(args)
     paths = ev.write_results(output, summary, results, rows)
     print(ev.format_table(summary))
     print(f"wrote {paths['json']}, {paths['csv'].name}, {paths['per_image'].name}")
     return 0
+
+
+def _describe_checkpoint(info: dict) -> str:
+    """One line: the training state of a checkpoint and whether it is the run's selected best.
+
+    A checkpoint carries the run's best-so-far record (``selection``); it is that model when
+    it was written at the end of the selected epoch (``epoch`` counts finished epochs).
+    """
+    where = f"checkpoint after step {info.get('step')}"
+    selection = info.get("selection")
+    if not selection:
+        return f"{where}; no validated epoch had been selected as best when it was written"
+    gt = "uses ground truth" if selection["uses_ground_truth"] else "no ground truth"
+    how = f"{selection['criterion']} ({gt}), value {selection['value']:.4f}"
+    if info.get("epoch_step") == 0 and info.get("epoch") == selection["epoch"] + 1:
+        return f"{where}: the best validated epoch ({selection['epoch']}) by {how}"
+    return f"{where}: not the selected best (epoch {selection['epoch']} by {how})"
 
 
 def _evaluate_pose(args, device) -> int:

@@ -127,6 +127,13 @@ def load_depth_model(
             f"checkpoint '{path}' does not match a {m.mono_encoder_layers}-layer student "
             f"(missing {len(missing)} tensors, e.g. {missing[:2]})"
         )
+    # which training state this is, and how it was chosen (best.pt: trainer's selection record)
+    model.checkpoint_info = {
+        "epoch": state.get("epoch"),
+        "epoch_step": state.get("epoch_step"),
+        "step": state.get("step"),
+        "selection": state.get("selection"),
+    }
     return model.to(device).eval(), cfg
 
 

@@ -147,7 +147,14 @@ def _resume_source(resume: str) -> tuple[Path, Path]:
     raise UsageError(f"--resume: '{path}' is neither a run folder nor a checkpoint file")
 
 
-RUN_FILES = ("config.yaml", "checkpoints", "train_log.jsonl", "epochs.jsonl", "tensorboard")
+RUN_FILES = (
+    "config.yaml",
+    "checkpoints",
+    "train_log.jsonl",
+    "epochs.jsonl",
+    "selection.json",
+    "tensorboard",
+)
 """What a run writes into its folder (what ``--overwrite`` replaces)."""
 
 

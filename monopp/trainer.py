@@ -28,7 +28,14 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 from tqdm import tqdm
 
 from monopp.batch import Batch, collate
-from monopp.config import Config, config_diff, config_from_dict, config_to_dict, dump_yaml
+from monopp.config import (
+    Config,
+    StageConfig,
+    config_diff,
+    config_from_dict,
+    config_to_dict,
+    dump_yaml,
+)
 from monopp.evaluation.metrics import METRIC_NAMES, compute_depth_metrics
 from monopp.method import TERM_NAMES, MonoPP
 from monopp.schedule import stage_at
@@ -38,10 +45,33 @@ from monopp.utils.checkpoint import (
     remove_stale_temporaries,
     save_checkpoint,
 )
-from monopp.utils.distributed import DistInfo, all_reduce_mean
-from monopp.utils.seed import item_seed, rng_state, seed_everything, set_rng_state
+from monopp.utils.distributed import DistInfo, all_reduce_sum, any_rank
+from monopp.utils.seed import (
+    host_rng_state,
+    item_seed,
+    rng_state,
+    seed_everything,
+    seed_host,
+    set_host_rng_state,
+    set_rng_state,
+)
 
-__all__ = ["RESUMABLE_FIELDS", "Trainer", "TrainingError", "StepResult", "incompatible_fields"]
+__all__ = [
+    "RESUMABLE_FIELDS",
+    "SELECTION_STAGE",
+    "Trainer",
+    "TrainingError",
+    "StepResult",
+    "incompatible_fields",
+]
+
+VALIDATION_KEYS = (
+    "mono",
+    "homo",
+    *(f"metric/{k}" for k in METRIC_NAMES),
+    *(f"median/{k}" for k in (*METRIC_NAMES, "ratio")),
+)
+"""What :meth:`Trainer.validate` can report, in a fixed order (a value only where it had data)."""
 
 RESUMABLE_FIELDS = (
     "data.data_path",
@@ -60,6 +90,12 @@ RESUMABLE_FIELDS = (
 """Config fields that may differ between a checkpoint and the run that resumes it: where the
 data and the run live, how long to train, how often to log and checkpoint. Any other
 difference changes what is trained, and resuming refuses it."""
+
+
+SELECTION_STAGE = StageConfig(train_teacher=False, mono=1.0, homo=1.0)
+"""The stage validation runs the model with, in every epoch: L_mono without M_static plus
+L_homo, so the self-supervised selection value means the same thing before and after the
+teacher freeze (stage 1's own weights would leave L_homo out, stage 3's would mask L_mono)."""
 
 
 class TrainingError(RuntimeError):
@@ -107,12 +143,12 @@ class SeededItems(Dataset):
 
     def __getitem__(self, key: tuple[int, int]):
         epoch, index = key
-        state = rng_state()
+        state = host_rng_state()  # host generators only: items never touch torch.cuda
         try:
-            seed_everything(item_seed(self.seed, epoch, index))
+            seed_host(item_seed(self.seed, epoch, index))
             return self.dataset[index]
         finally:
-            set_rng_state(state)
+            set_host_rng_state(state)
 
 
 class EpochSampler(Sampler):
@@ -201,6 +237,8 @@ class Trainer:
         self.stage_name = ""
         self.nonfinite_in_a_row = 0
         self.best_score = math.inf
+        # {"criterion", "uses_ground_truth", "epoch", "value"} of best.pt (None: none yet)
+        self.selection: dict[str, Any] | None = None
         # lines this run has written to train_log.jsonl / epochs.jsonl (what a resume keeps)
         self.log_lines = {"train_log.jsonl": 0, "epochs.jsonl": 0}
         self.optimizer = self._make_optimizer()
@@ -231,13 +269,31 @@ class Trainer:
         o = self.cfg.optim
         return o.learning_rate * o.lr_gamma ** sum(epoch >= m for m in o.lr_milestones)
 
+    def _unused_parameters(self, stage: StageConfig) -> bool:
+        """Whether some trainable parameter gets no gradient in ``stage``.
+
+        Only a teacher that trains but that no term reaches: L_res and L_pp read its flow,
+        and so does the flow smoothness (on every scale) whenever the teacher runs; L_consist
+        and M_static read it detached. The student and the pose net are used in every stage.
+        """
+        if not self.model.has_teacher or self.model.teacher_frozen:
+            return False
+        return not (stage.res > 0 or stage.pp > 0 or self.cfg.loss.flow_smoothness > 0)
+
     def _wrap(self):
         if not self.dist.enabled:
             return self.model
         from torch.nn.parallel import DistributedDataParallel
 
+        _, stage = stage_at(self.cfg.schedule, min(self.epoch, self._last_epoch()))
         ids = [self.device.index] if self.device.type == "cuda" else None
-        return DistributedDataParallel(self.model, device_ids=ids, find_unused_parameters=True)
+        # find_unused_parameters costs a graph traversal every step: only where it is needed
+        return DistributedDataParallel(
+            self.model, device_ids=ids, find_unused_parameters=self._unused_parameters(stage)
+        )
+
+    def _last_epoch(self) -> int:
+        return max(self.cfg.schedule.total_epochs - 1, 0)
 
     @property
     def main(self) -> bool:
@@ -253,12 +309,12 @@ class Trainer:
         if not stage.train_teacher and self.model.has_teacher and not self.model.teacher_frozen:
             self.model.freeze_teacher()
             self.optimizer = self._make_optimizer()  # over the networks that still train
-            self.ddp = self._wrap()
             self._print(
                 f"epoch {epoch}: entering stage '{name}', teacher frozen, optimiser rebuilt"
             )
         else:
             self._print(f"epoch {epoch}: entering stage '{name}'")
+        self.ddp = self._wrap()  # which parameters the stage uses may have changed
 
     # ------------------------------------------------------------------ one step
     def _autocast(self):
@@ -271,30 +327,46 @@ class Trainer:
         return torch.autocast(self.device.type, dtype=dtype)
 
     def train_step(self, batch: Batch) -> StepResult:
-        """One optimisation step on ``batch`` (skipped, and named, when anything is non-finite)."""
+        """One optimisation step on ``batch`` (skipped, and named, when anything is non-finite).
+
+        Two host synchronisations a step: one read of the loss and terms (with the decision
+        to skip, taken by all ranks together, before any backward), one of the gradient norm
+        (fp32/bf16; with fp16 the gradient scaler decides).
+        """
         _, stage = stage_at(self.cfg.schedule, self.epoch)
         batch = batch.to(self.device, non_blocking=True)
         self.model.train()
         self.optimizer.zero_grad(set_to_none=True)
         with self._autocast():
             out = self.ddp(batch, stage)
-        terms = {k: float(v.detach()) for k, v in out.terms.items()}
-        bad = [k for k in TERM_NAMES if out.weights[k] > 0 and not math.isfinite(terms[k])]
-        if not math.isfinite(float(out.loss.detach())) and not bad:
-            bad = ["loss"]
-        if not bad:
+        weighted = [i for i, k in enumerate(TERM_NAMES) if out.weights[k] > 0]
+        values = torch.stack(
+            [out.loss.detach().float(), *(out.terms[k].detach().float() for k in TERM_NAMES)]
+        )
+        local_bad = ~torch.isfinite(values[[0, *(1 + i for i in weighted)]]).all()
+        # one decision for all ranks: a rank that skips backward alone would leave the
+        # others waiting in the gradient all-reduce
+        host = torch.cat([values, any_rank(local_bad).float().reshape(1)]).cpu()
+        loss, terms = float(host[0]), dict(zip(TERM_NAMES, host[1:-1].tolist(), strict=True))
+        bad: list[str] = []
+        if host[-1] > 0:
+            bad = [TERM_NAMES[i] for i in weighted if not math.isfinite(host[1 + i])]
+            if not bad:
+                bad = ["loss"] if not math.isfinite(loss) else ["another rank's terms"]
+        else:
+            params = self._trainable()
             self.scaler.scale(out.loss).backward()
             self.scaler.unscale_(self.optimizer)
+            # the norm before clipping (max_norm inf multiplies by 1): one fused reduction
+            clip = self.cfg.optim.grad_clip if self.cfg.optim.grad_clip > 0 else math.inf
+            norm = torch.nn.utils.clip_grad_norm_(params, clip)
             # With fp16 the gradient scaler itself skips steps whose scaled gradients
             # overflow (it then lowers the scale): that is calibration, not a failure.
-            if not self.scaler.is_enabled() and any(
-                p.grad is not None and not torch.isfinite(p.grad).all() for p in self._trainable()
-            ):
+            # Gradients are all-reduced, so every rank sees the same norm.
+            if not self.scaler.is_enabled() and not math.isfinite(float(norm)):
                 bad = ["gradients"]
         if bad:
             self.optimizer.zero_grad(set_to_none=True)
-            if self.scaler.is_enabled():
-                self.scaler.update()  # close the unscale_ of this step
             self.nonfinite_in_a_row += 1
             warnings.warn(
                 f"step {self.step}: non-finite {', '.join(bad)} in batch {batch.names[:4]}; "
@@ -309,15 +381,11 @@ class Trainer:
                 )
             return StepResult(float("nan"), terms, self.stage_name, True, bad, out.moving_fraction)
         self.nonfinite_in_a_row = 0
-        if self.cfg.optim.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(self._trainable(), self.cfg.optim.grad_clip)
         self.scaler.step(self.optimizer)
         self.scaler.update()
         self.step += 1
         self._last_maps = (batch, out) if self._wants_images() else None
-        return StepResult(
-            float(out.loss.detach()), terms, self.stage_name, False, [], out.moving_fraction
-        )
+        return StepResult(loss, terms, self.stage_name, False, [], out.moving_fraction)
 
     # ------------------------------------------------------------------ the loop
     def _loader(self, dataset: Dataset, sampler: Sampler) -> DataLoader:
@@ -343,6 +411,11 @@ class Trainer:
             )
         if self.main:
             self._open_logs()
+            every = cfg.train.val_every_epochs
+            if self.val_set is None or not every:
+                self._print("no validation (no val split, or train.val_every_epochs 0): no best.pt")
+            else:
+                self._print(self._describe_selection())
         try:
             return self._epochs()
         finally:  # on an error too: the TensorBoard events and the log reach the disk
@@ -420,7 +493,13 @@ class Trainer:
     # ------------------------------------------------------------------ validation
     @torch.no_grad()
     def validate(self) -> dict[str, float]:
-        """Mean photometric L_mono on the validation set, and depth metrics where GT exists."""
+        """Validation L_mono and L_homo (:data:`SELECTION_STAGE`), depth metrics where GT exists.
+
+        Every value is a mean over this job's validation samples. The reduction is one
+        fixed-length (sum, count) tensor per key on the training device, all-reduced on every
+        rank, also on a rank whose share of the data has no sources or no GT (or no sample):
+        the ranks call the same collectives and get the same result.
+        """
         assert self.val_set is not None
         self.model.eval()
         sampler = EpochSampler(
@@ -433,16 +512,16 @@ class Trainer:
             num_workers=0,
             collate_fn=collate,
         )
-        _, stage = stage_at(self.cfg.schedule, self.epoch)
-        losses, metrics = (
-            [],
-            {("metric", k): [] for k in METRIC_NAMES} | {("median", k): [] for k in METRIC_NAMES},
-        )
+        keys = VALIDATION_KEYS
+        sums = np.zeros((len(keys), 2), dtype=np.float64)  # (sum, count) per key
+        index = {k: i for i, k in enumerate(keys)}
         for batch in loader:
             batch = batch.to(self.device)
+            n = batch.target.shape[0]
             if batch.sources:
-                out = self.model(batch, stage)
-                losses.append(float(out.terms["mono"]))
+                out = self.model(batch, SELECTION_STAGE)
+                for name in ("mono", "homo"):
+                    sums[index[name]] += (float(out.terms[name]) * n, n)
                 depth = out.depth
             else:
                 depth = self.model.predict_depth(batch.target_aug)[0]
@@ -456,17 +535,25 @@ class Trainer:
                         continue
                     g, p = gt_i[valid].cpu().numpy(), pred_i[valid].cpu().numpy()
                     for kind, median in (("metric", False), ("median", True)):
-                        values = compute_depth_metrics(g, p, median)
-                        for k, v in values.items():
-                            metrics.setdefault((kind, k), []).append(v)
+                        for k, v in compute_depth_metrics(g, p, median).items():
+                            sums[index[f"{kind}/{k}"]] += (v, 1)
         self.model.train()
-        out: dict[str, float] = {}
-        if losses:
-            out["mono"] = float(all_reduce_mean(torch.tensor(np.mean(losses))))
-        for (kind, k), values in metrics.items():
-            if values:
-                out[f"{kind}/{k}"] = float(all_reduce_mean(torch.tensor(np.mean(values))))
-        return out
+        total = all_reduce_sum(torch.as_tensor(sums, device=self.device)).cpu().numpy()
+        return {k: float(s / c) for k, (s, c) in zip(keys, total, strict=True) if c > 0}
+
+    # ------------------------------------------------------------------ model selection
+    def _selection_value(self, val: dict[str, float]) -> float | None:
+        """The value best.pt minimises (None: this validation did not give it)."""
+        if self.cfg.train.select_best == "val_abs_rel":
+            return val.get("metric/abs_rel")
+        if "mono" not in val:
+            return None
+        return val["mono"] + val["homo"]
+
+    def _describe_selection(self) -> str:
+        if self.cfg.train.select_best == "val_abs_rel":
+            return "best.pt: the lowest validation metric AbsRel (uses ground truth)"
+        return "best.pt: the lowest validation L_mono + L_homo (self-supervised, no ground truth)"
 
     # ------------------------------------------------------------------ checkpoints
     def state(self) -> dict[str, Any]:
@@ -482,6 +569,7 @@ class Trainer:
             "step": self.step,
             "stage": self.stage_name,
             "best_score": self.best_score,
+            "selection": self.selection,
             "nonfinite_in_a_row": self.nonfinite_in_a_row,
             "log_lines": dict(self.log_lines),
             "rng": rng_state(),
@@ -526,6 +614,7 @@ class Trainer:
         self.epoch, self.epoch_step, self.step = state["epoch"], state["epoch_step"], state["step"]
         self.stage_name = state["stage"]
         self.best_score = state["best_score"]
+        self.selection = state.get("selection")
         self.nonfinite_in_a_row = state["nonfinite_in_a_row"]
         # None = unknown (a checkpoint from before these counts): keep the logs as they are
         self.log_lines = dict(state.get("log_lines") or dict.fromkeys(self.log_lines))
@@ -615,27 +704,43 @@ class Trainer:
         val = summary.get("val", {})
         for k, v in val.items():
             self._writer.add_scalar(f"val/{k}", v, self.step)
-        score = val.get("metric/abs_rel", val.get("mono", summary.get("loss", math.inf)))
-        if score < self.best_score:
-            self.best_score = score
-            best = True
-        else:
-            best = False
+        # Only a validated epoch can be the best one: a training loss (another stage's
+        # terms, other data) is never compared with a validation value.
+        value = self._selection_value(val) if val else None
+        best = value is not None and math.isfinite(value) and value < self.best_score
+        if best:
+            self.best_score = value
+            self.selection = {
+                "criterion": self.cfg.train.select_best,
+                "uses_ground_truth": self.cfg.train.select_best == "val_abs_rel",
+                "epoch": summary["epoch"],
+                "value": value,
+            }
         self.log_lines["epochs.jsonl"] += 1  # the line below, counted in the checkpoint
         last = self.save(self.run_dir / "checkpoints" / "last.pt")
         if best:  # the same bytes: link instead of writing half a gigabyte twice
             link_or_copy(last, self.run_dir / "checkpoints" / "best.pt")
+            _write_json(self.run_dir / "selection.json", self.selection)
         parts = [f"epoch {summary['epoch']} [{summary['stage']}]", f"step {summary['steps']}"]
         parts += [f"{k} {summary[k]:.4f}" for k in ("loss", "mono", "homo", "res") if k in summary]
         parts += [
             f"val {k} {v:.4f}"
             for k, v in val.items()
-            if k in ("mono", "metric/abs_rel", "median/ratio")
+            if k in ("mono", "homo", "metric/abs_rel", "median/ratio")
         ]
+        if best:
+            parts.append("-> best.pt")
         parts.append(f"{summary['seconds']:.1f}s")
         self._print(" | ".join(parts))
+        summary = {**summary, "selection_value": value, "best": best}
         with open(self.run_dir / "epochs.jsonl", "a") as f:
             f.write(json.dumps(summary) + "\n")
+
+
+def _write_json(path: Path, data: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    tmp.replace(path)
 
 
 def _truncate_lines(path: Path, keep: int | None) -> int:

@@ -54,7 +54,7 @@ def argv(root: Path, run: Path, *extra) -> list[str]:
 
 @pytest.fixture(scope="module")
 def run(world, tmp_path_factory):
-    """A real run folder: one training step, checkpoints/last.pt and best.pt."""
+    """A real run folder: one training step, checkpoints/last.pt (no validated epoch)."""
     folder = tmp_path_factory.mktemp("bad_input_run") / "run"
     assert main(argv(world, folder, "train.max_steps=1")) == 0
     return folder
@@ -347,7 +347,9 @@ def test_overwrite_replaces_the_earlier_run_and_keeps_other_files(capsys, world,
     assert code == 0 and "--overwrite: removed the earlier run's" in out
     assert (folder / "notes.txt").read_text() == "mine"
     assert len((folder / "train_log.jsonl").read_text().splitlines()) == 1  # this run's only
-    assert load_checkpoint(folder / "checkpoints" / "best.pt")["step"] == 1
+    assert load_checkpoint(folder / "checkpoints" / "last.pt")["step"] == 1
+    # the earlier best.pt is gone; a one-step run validated no epoch, so it has none
+    assert not (folder / "checkpoints" / "best.pt").exists()
     assert not (folder / "tensorboard" / "events.out.tfevents.old").exists()
 
 

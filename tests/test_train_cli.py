@@ -24,8 +24,9 @@ def test_train_writes_a_run_and_resumes(paths, capsys):
     data, run = paths
     args = ["--config", "configs/synthetic_tiny.yaml", "--run-dir", str(run), *TINY, *data]
     assert main(args) == 0
-    for name in ("config.yaml", "train_log.jsonl", "checkpoints/last.pt", "checkpoints/best.pt"):
+    for name in ("config.yaml", "train_log.jsonl", "checkpoints/last.pt"):
         assert (run / name).is_file(), name
+    assert not (run / "checkpoints" / "best.pt").exists()  # no validation: nothing to select
     log = [json.loads(line) for line in (run / "train_log.jsonl").read_text().splitlines()]
     # 1 training sequence x 2 targets = one batch of 2 per epoch, one epoch per stage.
     assert [r["stage"] for r in log] == ["warmup", "homography", "distill"]

@@ -63,7 +63,8 @@ def test_every_stage_runs_freezes_the_teacher_and_checkpoints(samples, tmp_path)
     )
     assert frozen_at["teacher_frozen"]
     run = tmp_path / "run"
-    assert (run / "config.yaml").is_file() and (run / "checkpoints" / "best.pt").is_file()
+    assert (run / "config.yaml").is_file() and (run / "checkpoints" / "last.pt").is_file()
+    assert not (run / "checkpoints" / "best.pt").exists()  # val_every_epochs 0: no selection
     assert (run / "train_log.jsonl").read_text().count("\n") == steps_in_fit
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 

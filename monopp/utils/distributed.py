@@ -9,7 +9,14 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
-__all__ = ["DistInfo", "init_distributed", "shutdown_distributed", "all_reduce_mean"]
+__all__ = [
+    "DistInfo",
+    "init_distributed",
+    "shutdown_distributed",
+    "all_reduce_mean",
+    "all_reduce_sum",
+    "any_rank",
+]
 
 
 @dataclass(frozen=True)
@@ -58,8 +65,38 @@ def shutdown_distributed() -> None:
 
 def all_reduce_mean(value: torch.Tensor) -> torch.Tensor:
     """Average a tensor over all processes (identity when not distributed)."""
-    if dist.is_available() and dist.is_initialized():
+    if _distributed():
         value = value.clone()
         dist.all_reduce(value, op=dist.ReduceOp.SUM)
         value /= dist.get_world_size()
     return value
+
+
+def _distributed() -> bool:
+    return dist.is_available() and dist.is_initialized()
+
+
+def all_reduce_sum(value: torch.Tensor) -> torch.Tensor:
+    """Sum a tensor over all processes (a copy; identity when not distributed).
+
+    Every rank must call it with a tensor of the same shape on its training device (NCCL
+    reduces CUDA tensors only): the caller builds a fixed-length tensor, never one whose
+    length depends on the data a rank happened to see.
+    """
+    if _distributed():
+        value = value.clone()
+        dist.all_reduce(value, op=dist.ReduceOp.SUM)
+    return value
+
+
+def any_rank(flag: torch.Tensor) -> torch.Tensor:
+    """Whether ``flag`` (a 0-d bool or number tensor) is true on at least one process.
+
+    Lets every rank take the same decision (e.g. skip a step together), so no rank waits in
+    a gradient all-reduce that the others skipped.
+    """
+    value = flag.detach().to(torch.float32).reshape(1)
+    if _distributed():
+        value = value.clone()
+        dist.all_reduce(value, op=dist.ReduceOp.MAX)
+    return value[0] > 0

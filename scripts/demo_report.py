@@ -6,7 +6,8 @@
 Reads ``RUN/metrics.json`` (``python -m monopp.evaluate ... --scaling both --output RUN``) and
 the control's, and writes ``RUN/report.md`` with ``RUN/report/*.png``:
 
-* the claim of the demo and whether it is met, for the full model and for the control: the
+* the claim of the demo and whether it is met, for the trained model (named by what it
+  trained without, e.g. "MonoPP without L_consist") and for the control: the
   median ratio GT/pred within 1 +- 0.1 and the metric AbsRel at most 1.3 x the median-scaled
   AbsRel (:func:`monopp.evaluation.report.check_metric_claim`); every number comes from the
   JSON files;
@@ -601,7 +602,7 @@ def write_report(args, run: Path, checkpoint: Path) -> Path:
     for label, _, claim in models:
         lines.append(f"- {label}: {claim.explain()}")
     verdict = "met" if full.passed else "NOT met"
-    lines += ["", f"**The claim is {verdict}** for the full model."]
+    lines += ["", f"**The claim is {verdict}** for {models[0][0]} (`{run}`)."]
     if control is not None:
         ctl = models[1][2]
         lines.append(

@@ -89,6 +89,7 @@ def test_report_with_the_claim_the_tables_and_the_frames(runs, tmp_path, capsys)
     assert full.explain() in text and "1.057" in text and "0.032" in text
     assert "- control: PASS: ratio GT/pred 1.057 (std 0.032) within 1 +- 0.1" in text
     assert ("**The claim is met**" if full.passed else "**The claim is NOT met**") in text
+    assert f"** for full MonoPP (`{run}`)." in text
     assert "The control passes it too" in text
 
     # The metric and median rows of the evaluation, and the median ratio.
@@ -116,6 +117,24 @@ def test_report_with_the_claim_the_tables_and_the_frames(runs, tmp_path, capsys)
     assert "2011_01_01/2011_01_01_drive_0002_sync 1 l" in text
     assert "stage 'distill'" in text
     assert "Skipped: no KITTI frames under" in text
+
+
+def test_the_verdict_names_the_model_that_was_trained(runs, tmp_path):
+    """A run trained without L_consist is reported as that model, not as the full one."""
+    run, _ = runs
+    other = tmp_path / "no_consist"
+    other.mkdir()
+    (other / "metrics.json").write_text((run / "metrics.json").read_text())
+    cfg = load_config([run / "config.yaml", REPO / "configs" / "ablations" / "no_consist.yaml"])
+    (other / "config.yaml").write_text(dump_yaml(cfg))
+    argv = ["--run", str(other), "--checkpoint", str(run / "checkpoints" / "last.pt"),
+            "--frames", "1"]  # fmt: skip
+    assert _script().main(argv) == 0
+    text = (other / "report.md").read_text()
+    claim = check_metric_claim(json.loads((other / "metrics.json").read_text()))
+    verdict = "met" if claim.passed else "NOT met"
+    assert f"**The claim is {verdict}** for MonoPP without L_consist (`{other}`)." in text
+    assert "full MonoPP" not in text and "the full model" not in text
 
 
 def test_kitti_frames_go_through_monopp_infer(runs, tmp_path, capsys):

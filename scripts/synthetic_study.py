@@ -67,6 +67,7 @@ TABLE3_ORDER = (
     "no_consist_no_static",
     "no_static",
     "no_pp",
+    "full_no_static_last",
     "no_consist",
     "full",
 )

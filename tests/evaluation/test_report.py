@@ -94,7 +94,7 @@ def _readme_table() -> dict[str, dict[str, bool]]:
 
 def test_flags_of_the_shipped_ablations_match_their_readme():
     table = _readme_table()
-    assert len(table) == 9 and set(table["full"].values()) == {True}
+    assert len(table) == 10 and set(table["full"].values()) == {True}
     base = REPO / "configs" / "synthetic_demo.yaml"
     for name, expected in table.items():
         files = [base] if name == "full" else [base, REPO / "configs" / "ablations" / name]

@@ -1,6 +1,6 @@
 """Loss terms and masks (pure functions of tensors; never the config)."""
 
-from monopp.losses.masks import automask, certainty_mask, static_mask
+from monopp.losses.masks import automask, certainty_mask, parallax_certainty, static_mask
 from monopp.losses.photometric import min_over, photometric_error, ssim_error
 from monopp.losses.smoothness import edge_aware_smoothness
 from monopp.losses.terms import (
@@ -21,6 +21,7 @@ __all__ = [
     "masked_mean",
     "min_over",
     "mono_loss",
+    "parallax_certainty",
     "photometric_error",
     "pp_loss",
     "residual_loss",

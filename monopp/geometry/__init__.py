@@ -8,6 +8,12 @@ Frames and units
     pixels and flows [B,2,H,W] as (u, v); normal [B,3]; height [B]. The batch dimension is
     always there; float32 and float64 both work; new tensors follow the inputs' device/dtype.
 
+Precision
+    Every function computes in float32 (float64 stays float64) with autocast off, whatever
+    the caller's autocast context: float16/bfloat16 arguments are cast up at entry. Small
+    matrix products are explicit sums of elementwise products, so TF32 never reaches them
+    (``monopp.geometry.precision``).
+
 Poses
     T_a_b maps points of frame b into frame a: X_a = T_a_b X_b, so T_a_c = T_a_b T_b_c.
     T_src_tgt = (R_ts, t_ts): X_s = R_ts X_t + t_ts (what inverse warping needs).
@@ -72,8 +78,10 @@ from monopp.geometry.plane import (
     source_normal,
 )
 from monopp.geometry.pose import axis_angle_to_matrix, invert_pose, make_pose
+from monopp.geometry.precision import inverse_3x3
 from monopp.geometry.projection import (
     backproject,
+    camera_rays,
     homogeneous,
     pixel_grid,
     project,
@@ -88,6 +96,7 @@ __all__ = [
     "backproject",
     "camera_height_from_depth",
     "camera_height_ransac",
+    "camera_rays",
     "depth_to_gamma",
     "epipolar_vector",
     "epipole",
@@ -96,6 +105,7 @@ __all__ = [
     "gamma_to_residual_flow",
     "homogeneous",
     "homography",
+    "inverse_3x3",
     "invert_pose",
     "make_pose",
     "pixel_grid",

@@ -17,6 +17,7 @@ from torch import Tensor
 from monopp.geometry._checks import as_batch_vector, check_batch, check_tensor
 from monopp.geometry.camera import Intrinsics
 from monopp.geometry.plane import depth_to_gamma
+from monopp.geometry.precision import float32_geometry
 from monopp.geometry.projection import backproject, pixel_grid
 
 __all__ = [
@@ -45,6 +46,7 @@ def _normalise(v: Tensor, dim: int = 1) -> Tensor:
     return torch.where(nonzero, v / norm, torch.zeros_like(v))
 
 
+@float32_geometry
 def surface_normals(depth: Tensor, K: Tensor | Intrinsics, n: int = 1) -> Tensor:
     """Unit surface normals from depth, oriented away from the camera (paper appendix).
 
@@ -117,18 +119,22 @@ def trapezoid_mask(
 
 
 def _masked_median(values: Tensor, mask: Tensor) -> Tensor:
-    """Per-batch median [B] of values[mask] (lower median); NaN where the mask is empty."""
+    """Per-batch median [B] of values[mask], the lower one for even counts (as torch.median).
+
+    NaN where the mask is empty or holds a NaN value (torch.median's answer there). Batched,
+    without boolean indexing (which would synchronise with the GPU once per image): masked-out
+    values become +inf, each image's values are sorted, and the median is read at rank
+    (count - 1) // 2.
+    """
     flat_v = values.flatten(1)
     flat_m = mask.flatten(1)
-    out = []
-    for v, m in zip(flat_v, flat_m, strict=True):
-        sel = v[m]
-        out.append(
-            sel.median()
-            if sel.numel()
-            else torch.full((), float("nan"), dtype=v.dtype, device=v.device)
-        )
-    return torch.stack(out)
+    count = flat_m.sum(dim=1)
+    inf = torch.full((), float("inf"), dtype=flat_v.dtype, device=flat_v.device)
+    ordered = torch.where(flat_m, flat_v, inf).sort(dim=1).values
+    rank = ((count - 1).clamp(min=0) // 2)[:, None]
+    median = ordered.gather(1, rank)[:, 0]
+    undefined = (count == 0) | (torch.isnan(flat_v) & flat_m).any(dim=1)
+    return torch.where(undefined, torch.full_like(median, float("nan")), median)
 
 
 def _road_heights(depth: Tensor, K: Tensor, normal: Tensor) -> Tensor:
@@ -137,6 +143,7 @@ def _road_heights(depth: Tensor, K: Tensor, normal: Tensor) -> Tensor:
     return (P * normal[:, :, None, None]).sum(dim=1, keepdim=True)
 
 
+@float32_geometry
 def camera_height_from_depth(
     depth: Tensor, K: Tensor | Intrinsics, normal: Tensor, mask: Tensor
 ) -> Tensor:
@@ -164,6 +171,7 @@ def camera_height_from_depth(
     return _masked_median(_road_heights(depth, K, normal), mask & (depth > 0))
 
 
+@float32_geometry
 def flat_area_mask(
     depth: Tensor,
     K: Tensor | Intrinsics,
@@ -240,6 +248,7 @@ def flat_area_mask(
         return flat
 
 
+@float32_geometry
 def camera_height_ransac(
     depth: Tensor,
     K: Tensor | Intrinsics,

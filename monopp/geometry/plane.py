@@ -18,7 +18,8 @@ from torch import Tensor
 
 from monopp.geometry._checks import as_batch_vector, check_batch, check_tensor, safe_divide
 from monopp.geometry.camera import Intrinsics
-from monopp.geometry.projection import apply_matrix, homogeneous
+from monopp.geometry.precision import apply_matrix, float32_geometry, matmul
+from monopp.geometry.projection import homogeneous
 
 __all__ = [
     "road_normal",
@@ -53,6 +54,7 @@ def _map(x: Tensor) -> Tensor:
     return x.reshape(x.shape[0], -1, 1, 1)
 
 
+@float32_geometry
 def road_normal(
     pitch: float | Tensor,
     roll: float | Tensor = 0.0,
@@ -87,13 +89,15 @@ def road_normal(
     )
 
 
+@float32_geometry
 def source_camera_centre(T_src_tgt: Tensor) -> Tensor:
     """T_st = -R_ts^T t_ts [B,3]: the source camera centre expressed in the target frame."""
     check_tensor("T_src_tgt", T_src_tgt, ("B", 4, 4))
     R, t = T_src_tgt[:, :3, :3], T_src_tgt[:, :3, 3:4]
-    return -(R.transpose(1, 2) @ t)[..., 0]
+    return -matmul(R.transpose(1, 2), t)[..., 0]
 
 
+@float32_geometry
 def source_height(normal: Tensor, height: float | Tensor, T_src_tgt: Tensor) -> Tensor:
     """Camera height above the road in the source frame: h_s = h_t - N_t . T_st, [B]."""
     check_tensor("normal", normal, ("B", 3))
@@ -102,14 +106,16 @@ def source_height(normal: Tensor, height: float | Tensor, T_src_tgt: Tensor) -> 
     return h - (normal * source_camera_centre(T_src_tgt)).sum(dim=-1)
 
 
+@float32_geometry
 def source_normal(normal: Tensor, T_src_tgt: Tensor) -> Tensor:
     """The road normal in the source frame, N_s = R_ts N_t, [B,3]."""
     check_tensor("normal", normal, ("B", 3))
     check_tensor("T_src_tgt", T_src_tgt, ("B", 4, 4))
     check_batch(normal=normal, T_src_tgt=T_src_tgt)
-    return (T_src_tgt[:, :3, :3] @ normal[..., None])[..., 0]
+    return matmul(T_src_tgt[:, :3, :3], normal[..., None])[..., 0]
 
 
+@float32_geometry
 def homography(
     K: Tensor | Intrinsics, T_src_tgt: Tensor, normal: Tensor, height: float | Tensor
 ) -> Tensor:
@@ -134,10 +140,11 @@ def homography(
     h = as_batch_vector("height", height, normal)
     check_batch(K=K, T_src_tgt=T_src_tgt, normal=normal, height=h)
     R, t = T_src_tgt[:, :3, :3], T_src_tgt[:, :3, 3:4]
-    plane = R + t @ normal[:, None, :] / h[:, None, None]
-    return K @ plane @ Intrinsics(K, 1, 1).inverse
+    plane = R + matmul(t, normal[:, None, :]) / h[:, None, None]
+    return matmul(matmul(K, plane), Intrinsics(K, 1, 1).inverse)
 
 
+@float32_geometry
 def epipole(K: Tensor | Intrinsics, T_src_tgt: Tensor) -> tuple[Tensor, Tensor]:
     """Epipole e_t = K T_st / T_z in the target image, [B,2], and valid [B] (T_z != 0).
 
@@ -145,7 +152,7 @@ def epipole(K: Tensor | Intrinsics, T_src_tgt: Tensor) -> tuple[Tensor, Tensor]:
     same point for the previous and the next frame under constant motion.
     """
     K = _matrix(K)
-    c = (K @ source_camera_centre(T_src_tgt)[..., None])[..., 0]
+    c = matmul(K, source_camera_centre(T_src_tgt)[..., None])[..., 0]
     tz = c[:, 2:3]
     valid = tz.abs() > EPS
     den = torch.where(valid, tz, torch.ones_like(tz))
@@ -153,6 +160,7 @@ def epipole(K: Tensor | Intrinsics, T_src_tgt: Tensor) -> tuple[Tensor, Tensor]:
     return e, valid[:, 0]
 
 
+@float32_geometry
 def epipolar_vector(pixels: Tensor, K: Tensor | Intrinsics, T_src_tgt: Tensor) -> Tensor:
     """v = T_z p - (K T_st)_xy = T_z (p - e_t), [B,2,H,W]: finite for every T, also T_z = 0.
 
@@ -164,10 +172,11 @@ def epipolar_vector(pixels: Tensor, K: Tensor | Intrinsics, T_src_tgt: Tensor) -
     check_tensor("T_src_tgt", T_src_tgt, ("B", 4, 4))
     check_batch(pixels=pixels, K=K, T_src_tgt=T_src_tgt)
     T_st = source_camera_centre(T_src_tgt)
-    c = (K @ T_st[..., None])[..., 0]
+    c = matmul(K, T_st[..., None])[..., 0]
     return _map(T_st[:, 2]) * pixels - _map(c[:, :2])
 
 
+@float32_geometry
 def gamma_to_residual_flow(
     gamma: Tensor,
     pixels: Tensor,
@@ -215,6 +224,7 @@ def _unit(v: Tensor) -> tuple[Tensor, Tensor]:
     )
 
 
+@float32_geometry
 def signed_flow_to_residual_flow(
     m: Tensor, pixels: Tensor, K: Tensor | Intrinsics, T_src_tgt: Tensor
 ) -> Tensor:
@@ -224,6 +234,7 @@ def signed_flow_to_residual_flow(
     return m * direction
 
 
+@float32_geometry
 def residual_flow_to_signed_flow(
     u_res: Tensor, pixels: Tensor, K: Tensor | Intrinsics, T_src_tgt: Tensor
 ) -> Tensor:
@@ -233,6 +244,7 @@ def residual_flow_to_signed_flow(
     return (u_res * direction).sum(dim=1, keepdim=True)
 
 
+@float32_geometry
 def signed_flow_to_gamma(
     m: Tensor,
     pixels: Tensor,
@@ -270,6 +282,7 @@ def signed_flow_to_gamma(
     return torch.where(valid, gamma, torch.zeros_like(gamma)), valid
 
 
+@float32_geometry
 def residual_flow_to_scale(
     u_res: Tensor,
     pixels: Tensor,
@@ -293,6 +306,7 @@ def residual_flow_to_scale(
     return torch.where(valid, S, torch.zeros_like(S)), valid
 
 
+@float32_geometry
 def scale_to_gamma(
     S: Tensor,
     K: Tensor | Intrinsics,
@@ -327,10 +341,11 @@ def _ray_dot_normal(pixels: Tensor, K: Tensor | Intrinsics, normal: Tensor) -> T
     K = _matrix(K)
     check_tensor("normal", normal, ("B", 3))
     check_batch(pixels=pixels, K=K, normal=normal)
-    n_k = (normal[:, None, :] @ Intrinsics(K, 1, 1).inverse)[:, 0]  # N^T K^-1, [B,3]
+    n_k = matmul(normal[:, None, :], Intrinsics(K, 1, 1).inverse)[:, 0]  # N^T K^-1, [B,3]
     return apply_matrix(n_k[:, None, :], homogeneous(pixels))
 
 
+@float32_geometry
 def gamma_to_depth(
     gamma: Tensor,
     pixels: Tensor,
@@ -354,6 +369,7 @@ def gamma_to_depth(
     return (depth, valid) if return_valid else depth
 
 
+@float32_geometry
 def depth_to_gamma(
     depth: Tensor,
     pixels: Tensor,

@@ -9,6 +9,7 @@ import torch
 from torch import Tensor
 
 from monopp.geometry._checks import check_batch, check_tensor
+from monopp.geometry.precision import float32_geometry, matmul
 
 __all__ = ["axis_angle_to_matrix", "make_pose", "invert_pose"]
 
@@ -16,6 +17,7 @@ __all__ = ["axis_angle_to_matrix", "make_pose", "invert_pose"]
 _SMALL_ANGLE = 1e-4
 
 
+@float32_geometry
 def axis_angle_to_matrix(axis_angle: Tensor) -> Tensor:
     """Rotation matrices from axis-angle vectors (Rodrigues' formula).
 
@@ -46,9 +48,10 @@ def axis_angle_to_matrix(axis_angle: Tensor) -> Tensor:
         dim=-2,
     )
     eye = torch.eye(3, dtype=axis_angle.dtype, device=axis_angle.device).expand_as(skew)
-    return eye + a[:, None, None] * skew + b[:, None, None] * (skew @ skew)
+    return eye + a[:, None, None] * skew + b[:, None, None] * matmul(skew, skew)
 
 
+@float32_geometry
 def make_pose(R: Tensor, t: Tensor) -> Tensor:
     """Stack a rotation [B,3,3] and a translation [B,3] into a [B,4,4] rigid transform."""
     check_tensor("R", R, ("B", 3, 3))
@@ -61,9 +64,10 @@ def make_pose(R: Tensor, t: Tensor) -> Tensor:
     return T
 
 
+@float32_geometry
 def invert_pose(T: Tensor) -> Tensor:
     """Inverse of a rigid transform in closed form: (R, t) -> (R^T, -R^T t)."""
     check_tensor("T", T, ("B", 4, 4))
     R_inv = T[:, :3, :3].transpose(1, 2)
-    t_inv = -(R_inv @ T[:, :3, 3:4])[..., 0]
+    t_inv = -matmul(R_inv, T[:, :3, 3:4])[..., 0]
     return make_pose(R_inv, t_inv)

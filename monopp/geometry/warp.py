@@ -12,10 +12,10 @@ from torch import Tensor
 
 from monopp.geometry._checks import check_batch, check_tensor
 from monopp.geometry.camera import Intrinsics
+from monopp.geometry.precision import apply_matrix, float32_geometry
 from monopp.geometry.projection import (
     MIN_Z,
     OUTSIDE,
-    apply_matrix,
     backproject,
     homogeneous,
     pixel_grid,
@@ -34,6 +34,7 @@ def _matrix(name: str, K: Tensor | Intrinsics) -> Tensor:
     return check_tensor(name, K.K if isinstance(K, Intrinsics) else K, ("B", 3, 3))
 
 
+@float32_geometry
 def sample(image: Tensor, pixels: Tensor) -> tuple[Tensor, Tensor]:
     """Bilinearly sample ``image`` at sub-pixel positions.
 
@@ -64,8 +65,13 @@ def sample(image: Tensor, pixels: Tensor) -> tuple[Tensor, Tensor]:
     return sampled, (valid[:, None] & finite).expand(batch, -1, -1, -1)
 
 
+@float32_geometry
 def warp_with_depth(
-    source: Tensor, depth: Tensor, T_src_tgt: Tensor, K: Tensor | Intrinsics
+    source: Tensor,
+    depth: Tensor,
+    T_src_tgt: Tensor,
+    K: Tensor | Intrinsics,
+    rays: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Synthesise the target view from a source image, the target depth and the pose.
 
@@ -77,6 +83,8 @@ def warp_with_depth(
         depth: [B,1,H,W] target depth in metres (<= 0 means unknown).
         T_src_tgt: [B,4,4] maps target-frame points into the source frame.
         K: [B,3,3] intrinsics (or an :class:`Intrinsics`), shared by both frames.
+        rays: optional [B,3,H,W] :func:`~monopp.geometry.projection.camera_rays` of K at
+            this size, when many warps share one camera (computed here otherwise).
 
     Returns:
         warped [B,C,H,W] and valid [B,1,H,W]: positive depth, in front of the source camera
@@ -88,13 +96,14 @@ def warp_with_depth(
     K = _matrix("K", K)
     check_batch(source=source, depth=depth, T_src_tgt=T_src_tgt, K=K)
     points = transform_points(
-        T_src_tgt, backproject(depth, Intrinsics(K, *depth.shape[-2:]).inverse)
+        T_src_tgt, backproject(depth, Intrinsics(K, *depth.shape[-2:]).inverse, rays)
     )
     pixels, z = project(points, K)
     warped, valid = sample(source, pixels)
     return warped, valid & (z > MIN_Z) & (depth > 0)
 
 
+@float32_geometry
 def warp_with_homography(source: Tensor, H_src_tgt: Tensor) -> tuple[Tensor, Tensor]:
     """Warp a source image into the target view by a homography: I_w(p) = I_s(H p).
 

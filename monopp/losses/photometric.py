@@ -8,12 +8,15 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from monopp.geometry.precision import float32_geometry
+
 __all__ = ["ssim_error", "photometric_error", "min_over"]
 
 _C1 = 0.01**2
 _C2 = 0.03**2
 
 
+@float32_geometry
 def ssim_error(x: Tensor, y: Tensor) -> Tensor:
     """(1 - SSIM) / 2 in [0, 1] per pixel and channel, 3x3 windows, reflection padding."""
     if x.shape != y.shape or x.dim() != 4:
@@ -32,6 +35,7 @@ def ssim_error(x: Tensor, y: Tensor) -> Tensor:
     return ((1 - num / den) / 2).clamp(0, 1)
 
 
+@float32_geometry
 def photometric_error(pred: Tensor, target: Tensor, alpha: float = 0.85) -> Tensor:
     """pe = alpha (1 - SSIM) / 2 + (1 - alpha) |pred - target|, averaged over channels.
 
@@ -44,6 +48,7 @@ def photometric_error(pred: Tensor, target: Tensor, alpha: float = 0.85) -> Tens
     return alpha * ssim_error(pred, target).mean(dim=1, keepdim=True) + (1 - alpha) * l1
 
 
+@float32_geometry
 def min_over(errors: Sequence[Tensor]) -> tuple[Tensor, Tensor]:
     """Per-pixel minimum of [B,1,H,W] maps and the index of the winner, both [B,1,H,W]."""
     if not errors:

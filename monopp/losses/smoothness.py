@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from torch import Tensor
 
+from monopp.geometry.precision import float32_geometry
+
 __all__ = ["edge_aware_smoothness"]
 
 
+@float32_geometry
 def edge_aware_smoothness(value: Tensor, image: Tensor, normalise: bool = True) -> Tensor:
     """Mean of |d value| exp(-|d image|) over both image axes.
 

@@ -136,6 +136,8 @@ class ModelConfig:
             default range), which suits scale-less training but is far from metres.
         pose_translation_scale: Multiplier of the pose head's translation output (metres per
             unit); Monodepth2 uses 0.01 for rotation and translation alike.
+        pose_rotation_scale: Multiplier of the pose head's axis-angle output (radians per
+            unit; Monodepth2: 0.01). A turn of 2.5 deg a frame needs 4.4 units at 0.01.
         frozen_teacher_precision: "fp32" or "bf16": precision of the frozen teacher's network
             pass in stage 3 (no gradients; its outputs only feed M_static and L_consist).
             "bf16" runs it under bfloat16 autocast (CPUs with AMX/AVX512-BF16, CUDA).
@@ -153,6 +155,7 @@ class ModelConfig:
     num_scales: int = 4
     initial_depth: float = 0.0
     pose_translation_scale: float = 0.01
+    pose_rotation_scale: float = 0.01
     frozen_teacher_precision: Literal["fp32", "bf16"] = "fp32"
 
 
@@ -189,13 +192,23 @@ class LossConfig:
     Attributes:
         ssim_alpha: Weight of the SSIM part of the photometric error, in [0, 1].
         automask: Monodepth2 auto-masking of pixels that the unwarped source explains better.
-        certainty_mask: Mask L_pp by M_cert (the teacher's self-consistency check).
+        certainty_mask: Mask L_pp, and the teacher depths M_static and L_consist read, by
+            M_cert (docs/masks.md).
+        pp_automask: Which auto-mask masks L_pp: "student" (the student's M_auto of L_mono)
+            or "teacher" (D_pp's own reprojection against the unwarped sources, the paper
+            appendix's reading). "student" measured better (docs/masks.md).
         consist_static_mask: Restrict L_consist to M_static pixels (False: every pixel with a
             teacher depth, the paper's "L_consist without M_static").
         disp_smoothness: Weight of the edge-aware smoothness of the normalised disparity (>= 0).
         flow_smoothness: Weight of the edge-aware smoothness of the teacher's flow (>= 0).
         cert_eps_px: Reprojection agreement in pixels at 640 px width below which a teacher
             pixel is certain (M_cert) (> 0).
+        cert_flow_px: Flow error in pixels at 640 px width that M_cert's parallax test
+            assumes: a pixel is certain only if D_pp moves by less than ``cert_delta`` when
+            the teacher's flow moves by +- this much, which removes the pixels around the
+            epipole (>= 0; 0 = the agreement test alone, GEOMETRY.md's M_cert).
+        cert_delta: Largest relative change of D_pp under that flow error (> 0); 0.2 matches
+            M_static's delta, the tolerance the teacher depth is used with.
         static_delta: Relative depth disagreement below which a pixel is static (M_static) (> 0).
         min_translation: Pose translation in metres below which a pair contributes nothing to
             the teacher losses (>= 0).
@@ -205,10 +218,13 @@ class LossConfig:
     ssim_alpha: float = 0.85
     automask: bool = True
     certainty_mask: bool = True
+    pp_automask: Literal["student", "teacher"] = "student"
     consist_static_mask: bool = True
     disp_smoothness: float = 1e-3
     flow_smoothness: float = 1e-3
     cert_eps_px: float = 5.0
+    cert_flow_px: float = 0.5
+    cert_delta: float = 0.2
     static_delta: float = 0.2
     min_translation: float = 0.1
     flat: FlatMaskConfig = field(default_factory=FlatMaskConfig)
@@ -313,6 +329,11 @@ class TrainConfig:
         ddp_timeout_s: Seconds a distributed collective may wait before the run fails.
         max_nonfinite_steps: Abort after this many consecutive steps with a non-finite loss
             (>= 1).
+        select_best: How checkpoints/best.pt is chosen among the validated epochs.
+            "self_supervised" (default): the lowest validation L_mono + L_homo, both computed
+            the same way in every epoch (no M_static, the configured flat mask), so no ground
+            truth is used. "val_abs_rel": the lowest metric AbsRel against the validation
+            ground truth (uses GT; said in the console, selection.json and best.pt).
     """
 
     seed: int = 0
@@ -326,12 +347,8 @@ class TrainConfig:
     precision: Literal["fp32", "bf16", "fp16"] = "fp32"
     sync_batchnorm: bool = False
     ddp_timeout_s: int = 600
-        select_best: How checkpoints/best.pt is chosen among the validated epochs.
-            "self_supervised" (default): the lowest validation L_mono + L_homo, both computed
-            the same way in every epoch (no M_static, the configured flat mask), so no ground
-            truth is used. "val_abs_rel": the lowest metric AbsRel against the validation
-            ground truth (uses GT; said in the console, selection.json and best.pt).
     max_nonfinite_steps: int = 10
+    select_best: Literal["self_supervised", "val_abs_rel"] = "self_supervised"
 
 
 @dataclass(frozen=True)
@@ -345,7 +362,6 @@ class Config:
         schedule: The training stages with their loss weights.
         optim: The optimiser.
         train: Seed, device, run folder, logging and checkpointing.
-    select_best: Literal["self_supervised", "val_abs_rel"] = "self_supervised"
     """
 
     data: DataConfig = field(default_factory=DataConfig)
@@ -613,11 +629,14 @@ def _validate(cfg: Config, rejected: Iterable[str] = ()) -> list[ConfigProblem]:
           "model.initial_depth", "0 or a depth between model.min_depth and model.max_depth",
           reads=("model.min_depth", "model.max_depth"))
     check(m.pose_translation_scale > 0, "model.pose_translation_scale", "a positive factor")
+    check(m.pose_rotation_scale > 0, "model.pose_rotation_scale", "a positive factor")
 
     in_range("loss.ssim_alpha", 0, 1)
     check(lo.disp_smoothness >= 0, "loss.disp_smoothness", "a non-negative weight")
     check(lo.flow_smoothness >= 0, "loss.flow_smoothness", "a non-negative weight")
     check(lo.cert_eps_px > 0, "loss.cert_eps_px", "a positive distance in pixels")
+    check(lo.cert_flow_px >= 0, "loss.cert_flow_px", "0 (off) or a positive flow in pixels")
+    check(lo.cert_delta > 0, "loss.cert_delta", "a positive relative depth change")
     check(lo.static_delta > 0, "loss.static_delta", "a positive threshold")
     check(lo.min_translation >= 0, "loss.min_translation", "a non-negative distance in metres")
     in_range("loss.flat.max_angle_deg", 0, 90, "()")

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from monopp.geometry.precision import float32_geometry
 from monopp.losses.masks import automask
 from monopp.losses.photometric import min_over, photometric_error
 
@@ -27,6 +28,7 @@ __all__ = [
 _INVALID_ERROR = 1e3
 
 
+@float32_geometry
 def masked_mean(value: Tensor, mask: Tensor) -> Tensor:
     """sum(value over mask) / max(count, 1); non-finite values outside the mask are ignored."""
     mask = mask.expand_as(value)
@@ -34,6 +36,7 @@ def masked_mean(value: Tensor, mask: Tensor) -> Tensor:
     return total / mask.sum().clamp(min=1).to(value.dtype)
 
 
+@float32_geometry
 def mono_loss(
     target: Tensor,
     warped: Sequence[Tensor],
@@ -41,6 +44,7 @@ def mono_loss(
     alpha: float = 0.85,
     use_automask: bool = True,
     mask: Tensor | None = None,
+    identity_errors: Sequence[Tensor] | None = None,
 ) -> tuple[Tensor, Tensor]:
     """L_mono: minimum reprojection error over sources, auto-masked (Monodepth2).
 
@@ -51,6 +55,9 @@ def mono_loss(
         alpha: SSIM weight.
         use_automask: apply M_auto.
         mask: optional extra [B,1,H,W] bool mask (stage 3: M_static).
+        identity_errors: optional, per source, [B,1,H,W] pe(source, target) for the
+            auto-mask, when the caller reuses them (they do not depend on the depth); computed
+            here otherwise.
 
     Returns:
         (loss, the mask used [B,1,H,W] bool).
@@ -59,12 +66,15 @@ def mono_loss(
     best, _ = min_over(reprojection)
     keep = torch.ones_like(best, dtype=torch.bool)
     if use_automask:
-        keep = automask(reprojection, [photometric_error(s, target, alpha) for s in sources])
+        if identity_errors is None:
+            identity_errors = [photometric_error(s, target, alpha) for s in sources]
+        keep = automask(reprojection, identity_errors)
     if mask is not None:
         keep = keep & mask
     return masked_mean(best, keep), keep
 
 
+@float32_geometry
 def residual_loss(
     target: Tensor, synthesized: Sequence[Tensor], valid: Sequence[Tensor], alpha: float = 0.85
 ) -> tuple[Tensor, Tensor, Tensor]:
@@ -92,12 +102,14 @@ def residual_loss(
     return masked_mean(best, any_valid), index, any_valid
 
 
+@float32_geometry
 def pp_loss(
     target: Tensor,
     warped: Sequence[Sequence[Tensor]],
     valid: Sequence[Sequence[Tensor]],
     masks: Sequence[Tensor],
     alpha: float = 0.85,
+    identity_errors: Sequence[Tensor] | None = None,
 ) -> Tensor:
     """L_pp: each pair's D_pp reprojects every source; min over sources, masked, mean over pairs.
 
@@ -105,8 +117,12 @@ def pp_loss(
         target: [B,3,H,W].
         warped: warped[j][s] = source s warped into the target with pair j's D_pp and pose s.
         valid: valid[j][s], [B,1,H,W] bool.
-        masks: per pair j, [B,1,H,W] bool (M_auto * M_cert_j, moving pairs only).
+        masks: per pair j, [B,1,H,W] bool (M_cert_j of moving pairs, and the student's M_auto
+            unless ``identity_errors`` is given).
         alpha: SSIM weight.
+        identity_errors: optional, per source s, [B,1,H,W] pe(unwarped source s, target). Given,
+            each pair's mask is also ANDed with the teacher's own M_auto: D_pp_j's best valid
+            reprojection beats the best unwarped source (``loss.pp_automask = "teacher"``).
     """
     terms = []
     for warped_j, valid_j, mask_j in zip(warped, valid, masks, strict=True):
@@ -120,10 +136,13 @@ def pp_loss(
         ]
         best, _ = min_over(errors)
         any_valid = torch.stack(list(valid_j)).any(dim=0)
+        if identity_errors is not None:
+            mask_j = mask_j & automask(errors, identity_errors)
         terms.append(masked_mean(best, mask_j & any_valid))
     return torch.stack(terms).mean() if terms else target.new_zeros(())
 
 
+@float32_geometry
 def homography_loss(
     target: Tensor,
     warped: Sequence[Tensor],
@@ -133,10 +152,13 @@ def homography_loss(
 ) -> Tensor:
     """L_homo: pe(I_w, I_t) on road pixels, normalised by their count; all sources and scales.
 
+    No pair is left out for standing still: with zero translation the road homography is the
+    rotation's, and the term still checks it (unlike the teacher's terms, which need parallax).
+
     Args:
         target: [B,3,H,W].
         warped: per source, [B,3,H,W] the source warped by the road homography (I_w).
-        valid: per source, [B,1,H,W] bool (inside the source, pair moving).
+        valid: per source, [B,1,H,W] bool (H p inside the source and in front of it).
         flat_masks: per scale, [B,1,H,W] bool M_flat (from that scale's depth).
         alpha: SSIM weight.
     """
@@ -147,6 +169,7 @@ def homography_loss(
     return torch.stack(terms).mean() if terms else target.new_zeros(())
 
 
+@float32_geometry
 def consistency_loss(depth_mono: Tensor, depth_pp: Tensor, mask: Tensor) -> Tensor:
     """L_consist: |D_mono / mean(D_mono) - D_pp / mean(D_pp)| on M_static pixels.
 

@@ -27,6 +27,7 @@ from torch import Tensor, nn
 from monopp.batch import Batch
 from monopp.config import Config, StageConfig
 from monopp.geometry import (
+    camera_rays,
     flat_area_mask,
     gamma_to_depth,
     homography,
@@ -94,6 +95,30 @@ def _upsample(x: Tensor, size: tuple[int, int]) -> Tensor:
     )
 
 
+@dataclass(frozen=True)
+class _NetworkAutocast:
+    """The autocast state of one device type, captured to re-enter it around the networks."""
+
+    device_type: str
+    dtype: torch.dtype | None  # None: autocast was off
+    cache_enabled: bool = True
+
+    @classmethod
+    def ambient(cls, device_type: str) -> _NetworkAutocast:
+        """The state active now."""
+        if not torch.is_autocast_enabled(device_type):
+            return cls(device_type, None)
+        return cls(
+            device_type, torch.get_autocast_dtype(device_type), torch.is_autocast_cache_enabled()
+        )
+
+    def context(self) -> contextlib.AbstractContextManager:
+        """A context that turns this state back on (a no-op when autocast was off)."""
+        if self.dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device_type, dtype=self.dtype, cache_enabled=self.cache_enabled)
+
+
 class MonoPP(nn.Module):
     """The student, the pose net and (optionally) the planar-parallax teacher.
 
@@ -105,7 +130,8 @@ class MonoPP(nn.Module):
             gamma, D_pp, M_cert) at scales 1-3 only when L_res or L_pp reads it. Stage 3
             (both weights 0) then needs it at full resolution only, for M_static and
             L_consist; the flow maps of every scale are still computed (the flow smoothness
-            term reads them), so every term is the same either way. False computes all.
+            term reads them while the teacher trains), so every term is the same either way.
+            False computes all.
     """
 
     skip_unused_teacher_geometry: bool = True
@@ -119,7 +145,9 @@ class MonoPP(nn.Module):
         self.depth_decoder = DepthDecoder(self.mono_encoder.num_ch_enc, self.scales)
         if m.initial_depth > 0:
             self.depth_decoder.start_at_depth(m.initial_depth, m.min_depth, m.max_depth)
-        self.pose_net = PoseNet(m.pose_encoder_layers, m.pretrained, m.pose_translation_scale)
+        self.pose_net = PoseNet(
+            m.pose_encoder_layers, m.pretrained, m.pose_translation_scale, m.pose_rotation_scale
+        )
         self.has_teacher = m.teacher
         if m.teacher:
             self.warp_encoder = ResNetEncoder(m.warp_encoder_layers, m.pretrained)
@@ -189,8 +217,36 @@ class MonoPP(nn.Module):
         ]
 
     # ------------------------------------------------------------------- training step
-    def forward(self, batch: Batch, stage: StageConfig) -> StepOutput:  # noqa: C901 - the step reads top to bottom
-        """One training step's forward pass and loss (see the module docstring)."""
+    def forward(
+        self, batch: Batch, stage: StageConfig, teacher_depth: bool = False
+    ) -> StepOutput:
+        """One training step's forward pass and loss (see the module docstring).
+
+        ``teacher_depth``: also run the teacher when the stage does not need it and return
+        the depth M_static and L_consist read (D_pp of the best-fitting pair, 0 = none) as
+        ``maps["teacher_depth"]``; the loss and its terms are unchanged (validation uses it
+        to measure the teacher).
+
+        Mixed precision: the networks run under the caller's autocast (fp16/bf16) and their
+        outputs are cast to float32; the planar-parallax geometry, the warps and the losses
+        run in float32 with autocast off (half precision rounds pixel coordinates by pixels
+        and overflows K X).
+        """
+        device_type = batch.target.device.type
+        self.__dict__["_network_autocast"] = _NetworkAutocast.ambient(device_type)
+        try:
+            with torch.autocast(device_type, enabled=False):
+                return self._step(batch, stage, teacher_depth)
+        finally:
+            self.__dict__.pop("_network_autocast", None)
+
+    def _networks(self) -> contextlib.AbstractContextManager:
+        """The autocast context the networks run in (the one :meth:`forward` was called in)."""
+        amp = self.__dict__.get("_network_autocast")
+        return amp.context() if amp is not None else contextlib.nullcontext()
+
+    def _step(self, batch: Batch, stage: StageConfig, teacher_depth: bool = False) -> StepOutput:  # noqa: C901 - the step reads top to bottom
+        """:meth:`forward` with autocast off (networks excepted)."""
         cfg_m, cfg_l = self.cfg.model, self.cfg.loss
         target, K = batch.target, batch.intrinsics.K
         normal, height = batch.normal, batch.camera_height
@@ -214,6 +270,7 @@ class MonoPP(nn.Module):
             or stage.consist > 0
             or stage.static_mask
             or cfg_l.flow_smoothness > 0
+            or teacher_depth
         )
         if not use_teacher or self.teacher_frozen:
             weights["smooth_flow"] = 0.0
@@ -221,7 +278,9 @@ class MonoPP(nn.Module):
             weights.update(res=0.0, pp=0.0, consist=0.0)
 
         # 1. poses
-        poses = {o: self.pose_net(batch.target_aug, batch.sources_aug[o], o) for o in offsets}
+        with self._networks():
+            poses = {o: self.pose_net(batch.target_aug, batch.sources_aug[o], o) for o in offsets}
+        poses = {o: p.float() for o, p in poses.items()}
         # Standstill pairs carry no parallax. |T| is metric only once L_homo acts on the pose;
         # before that (warm-up) only exactly-still pairs are dropped (v_min does the rest).
         threshold = cfg_l.min_translation if stage.homo > 0 else 1e-6
@@ -234,8 +293,9 @@ class MonoPP(nn.Module):
         warped_h = {o: warp_with_homography(batch.sources[o], homographies[o]) for o in offsets}
 
         # 3. student
-        feats = self.mono_encoder(batch.target_aug)
-        disps_native = [d for d in self.depth_decoder(feats) if d is not None]
+        with self._networks():
+            feats = self.mono_encoder(batch.target_aug)
+            disps_native = [d.float() for d in self.depth_decoder(feats) if d is not None]
         disps = [_upsample(d, size) for d in disps_native]
         depths = [disp_to_depth(d, cfg_m.min_depth, cfg_m.max_depth) for d in disps]
 
@@ -249,7 +309,7 @@ class MonoPP(nn.Module):
         # 5-6. masks and terms, averaged over scales
         terms = {name: target.new_zeros(()) for name in TERM_NAMES}
         static = None
-        if use_teacher and (stage.static_mask or stage.consist > 0):
+        if use_teacher and (stage.static_mask or stage.consist > 0 or teacher_depth):
             static, depth_pp_best = self._static_mask(
                 teacher[0], depths[0].detach(), target, warped_h, alpha
             )
@@ -258,8 +318,19 @@ class MonoPP(nn.Module):
             keep_for_mono = static | (depth_pp_best <= 0)
         maps: dict[str, Tensor] = {}
         n_scales = len(depths)
+        # Shared by every scale: the rays K^-1 p and the auto-mask's identity errors (the
+        # unwarped sources do not depend on the depth). L_homo runs once, after the loop.
+        rays = camera_rays(batch.intrinsics.inverse, H, W)
+        identity = (
+            [photometric_error(batch.sources[o], target, alpha) for o in offsets]
+            if cfg_l.automask
+            else None
+        )
+        flats = []
         for s, depth_s in enumerate(depths):
-            warped = [warp_with_depth(batch.sources[o], depth_s, poses[o], K)[0] for o in offsets]
+            warped = [
+                warp_with_depth(batch.sources[o], depth_s, poses[o], K, rays)[0] for o in offsets
+            ]
             value, auto = mono_loss(
                 target,
                 warped,
@@ -267,6 +338,7 @@ class MonoPP(nn.Module):
                 alpha,
                 cfg_l.automask,
                 keep_for_mono if (stage.static_mask and static is not None) else None,
+                identity,
             )
             terms["mono"] = terms["mono"] + value / n_scales
             image_s = F.interpolate(target, size=disps_native[s].shape[-2:], mode="area")
@@ -286,17 +358,7 @@ class MonoPP(nn.Module):
                     rescale_to_height=cfg_l.flat.rescale_to_height,
                     prior_fallback=cfg_l.flat.prior_fallback,
                 )
-                terms["homo"] = (
-                    terms["homo"]
-                    + homography_loss(
-                        target,
-                        [warped_h[o][0] for o in offsets],
-                        [warped_h[o][1] for o in offsets],
-                        [flat],
-                        alpha,
-                    )
-                    / n_scales
-                )
+                flats.append(flat)
                 if s == 0:
                     maps["flat_mask"] = flat
             if use_teacher:
@@ -311,21 +373,28 @@ class MonoPP(nn.Module):
                         terms["res"] + residual_loss(target, synth, valid, alpha)[0] / n_scales
                     )
                 if weights["pp"] > 0:
+                    # loss.pp_automask "teacher": D_pp's own M_auto replaces the student's.
+                    own_auto = cfg_l.pp_automask == "teacher" and identity is not None
                     warped_pp, valid_pp, masks_pp = [], [], []
                     for j in offsets:
                         ws, vs = [], []
                         for o in offsets:
-                            w, v = warp_with_depth(batch.sources[o], pairs[j].depth_pp, poses[o], K)
+                            w, v = warp_with_depth(
+                                batch.sources[o], pairs[j].depth_pp, poses[o], K, rays
+                            )
                             ws.append(w)
                             vs.append(v)
                         warped_pp.append(ws)
                         valid_pp.append(vs)
                         cert = pairs[j].cert if cfg_l.certainty_mask else pairs[j].valid
-                        masks_pp.append(auto & cert & pairs[j].valid)
+                        masks_pp.append((cert if own_auto else auto & cert) & pairs[j].valid)
+                    own_identity = identity if own_auto else None
                     terms["pp"] = (
                         terms["pp"]
-                        + pp_loss(target, warped_pp, valid_pp, masks_pp, alpha) / n_scales
+                        + pp_loss(target, warped_pp, valid_pp, masks_pp, alpha, own_identity)
+                        / n_scales
                     )
+            if use_teacher and weights["smooth_flow"] > 0:  # a frozen teacher's stays 0
                 sig = [
                     (pairs[o].m / (W / 640.0) - cfg_m.flow_min) / (cfg_m.flow_max - cfg_m.flow_min)
                     for o in offsets
@@ -335,6 +404,14 @@ class MonoPP(nn.Module):
                 ) / (len(offsets) * 2**s)
             if s == 0:
                 maps["auto_mask"] = auto
+        if flats:  # one pass over the warped sources' errors for the flat masks of all scales
+            terms["homo"] = homography_loss(
+                target,
+                [warped_h[o][0] for o in offsets],
+                [warped_h[o][1] for o in offsets],
+                flats,
+                alpha,
+            )
         if static is not None and weights["consist"] > 0:
             consist_mask = static if cfg_l.consist_static_mask else depth_pp_best > 0
             terms["consist"] = consistency_loss(depths[0], depth_pp_best.detach(), consist_mask)
@@ -344,6 +421,8 @@ class MonoPP(nn.Module):
             loss = target.new_zeros((), requires_grad=True)
         o0 = offsets[0]
         maps.update(warped_source=warped_h[o0][0].detach())
+        if teacher_depth and static is not None:
+            maps["teacher_depth"] = depth_pp_best.detach()
         if use_teacher:
             maps.update(gamma=teacher[0][o0].gamma.detach(), cert_mask=teacher[0][o0].cert)
         if static is not None:
@@ -391,8 +470,10 @@ class MonoPP(nn.Module):
                     ok, depth_pp.clamp(self.cfg.model.min_depth, self.cfg.model.max_depth), 0
                 )
                 cert = certainty_mask(
-                    u_res, depth_pp, pixels, K, poses[o], homographies[o], eps, valid=ok
-                )
+                    u_res, depth_pp, pixels, K, poses[o], homographies[o], eps, valid=ok,
+                    normal=normal, height=height, flow_px=cfg_l.cert_flow_px * W / 640.0,
+                    delta=cfg_l.cert_delta,
+                )  # fmt: skip
                 pairs[o] = TeacherPair(
                     m=m, u_res=u_res, gamma=gamma, depth_pp=depth_pp, valid=ok, cert=cert
                 )
@@ -413,9 +494,11 @@ class MonoPP(nn.Module):
             o: warp_with_homography(batch.sources_aug[o], homographies[o])[0] for o in batch.offsets
         }
         if not self.teacher_frozen:
-            return {
-                o: self.flowscale(feats, self.warp_encoder(warped[o]), W) for o in batch.offsets
-            }
+            with self._networks():
+                flows = {
+                    o: self.flowscale(feats, self.warp_encoder(warped[o]), W) for o in batch.offsets
+                }
+            return {o: [None if f is None else f.float() for f in fs] for o, fs in flows.items()}
         n, B = len(batch.offsets), batch.target.shape[0]
         device = batch.target.device
         if self.cfg.model.frozen_teacher_precision == "bf16":
@@ -427,7 +510,7 @@ class MonoPP(nn.Module):
                 self.warp_encoder,
                 self.flowscale,
             )
-            autocast = contextlib.nullcontext()
+            autocast = self._networks()
         with torch.no_grad(), autocast:
             mono = mono_encoder(batch.target_aug)
             stacked = torch.cat([warped[o] for o in batch.offsets])

@@ -70,8 +70,15 @@ VALIDATION_KEYS = (
     "homo",
     *(f"metric/{k}" for k in METRIC_NAMES),
     *(f"median/{k}" for k in (*METRIC_NAMES, "ratio")),
+    *(f"teacher/{k}" for k in ("coverage", "abs_rel", "ratio", "student_abs_rel")),
 )
-"""What :meth:`Trainer.validate` can report, in a fixed order (a value only where it had data)."""
+"""What :meth:`Trainer.validate` can report, in a fixed order (a value only where it had data).
+
+``teacher/*`` (a model with a teacher, data with GT): the depth M_static and L_consist read
+(D_pp of the best-fitting pair): ``coverage`` the fraction of pixels that have one,
+``abs_rel`` and ``ratio`` (median GT / median D_pp) on the GT pixels that have one, and
+``student_abs_rel`` the student's metric AbsRel on those same pixels. Diagnosis only: never
+a selection value."""
 
 RESUMABLE_FIELDS = (
     "data.data_path",
@@ -518,28 +525,48 @@ class Trainer:
         for batch in loader:
             batch = batch.to(self.device)
             n = batch.target.shape[0]
+            teacher = None
             if batch.sources:
-                out = self.model(batch, SELECTION_STAGE)
+                measure = self.model.has_teacher and batch.depth_gt is not None
+                out = self.model(batch, SELECTION_STAGE, teacher_depth=measure)
                 for name in ("mono", "homo"):
                     sums[index[name]] += (float(out.terms[name]) * n, n)
-                depth = out.depth
+                depth, teacher = out.depth, out.maps.get("teacher_depth")
             else:
                 depth = self.model.predict_depth(batch.target_aug)[0]
-            if batch.depth_gt is not None:
-                for gt_i, depth_i in zip(batch.depth_gt, depth, strict=True):
-                    pred_i = F.interpolate(
-                        depth_i[None], size=gt_i.shape[-2:], mode="bilinear", align_corners=False
-                    )[0]
-                    valid = (gt_i > 1e-3) & (gt_i < 80)
-                    if valid.sum() < 10:
-                        continue
-                    g, p = gt_i[valid].cpu().numpy(), pred_i[valid].cpu().numpy()
-                    for kind, median in (("metric", False), ("median", True)):
-                        for k, v in compute_depth_metrics(g, p, median).items():
-                            sums[index[f"{kind}/{k}"]] += (v, 1)
+            if batch.depth_gt is None:
+                continue
+            for i, (gt_i, depth_i) in enumerate(zip(batch.depth_gt, depth, strict=True)):
+                pred_i = F.interpolate(
+                    depth_i[None], size=gt_i.shape[-2:], mode="bilinear", align_corners=False
+                )[0]
+                valid = (gt_i > 1e-3) & (gt_i < 80)
+                if valid.sum() < 10:
+                    continue
+                g, p = gt_i[valid].cpu().numpy(), pred_i[valid].cpu().numpy()
+                for kind, median in (("metric", False), ("median", True)):
+                    for k, v in compute_depth_metrics(g, p, median).items():
+                        sums[index[f"{kind}/{k}"]] += (v, 1)
+                if teacher is not None:
+                    self._teacher_metrics(sums, index, teacher[i], gt_i, pred_i, valid)
         self.model.train()
         total = all_reduce_sum(torch.as_tensor(sums, device=self.device)).cpu().numpy()
         return {k: float(s / c) for k, (s, c) in zip(keys, total, strict=True) if c > 0}
+
+    @staticmethod
+    def _teacher_metrics(sums, index, teacher_i, gt_i, pred_i, valid) -> None:
+        """Add one image's teacher-depth diagnosis (:data:`VALIDATION_KEYS` ``teacher/*``)."""
+        sums[index["teacher/coverage"]] += (float((teacher_i > 0).float().mean()), 1)
+        # nearest: 0 (no teacher depth) must not blend into its neighbours
+        d_pp = F.interpolate(teacher_i[None], size=gt_i.shape[-2:], mode="nearest")[0]
+        both = valid & (d_pp > 0)
+        if both.sum() < 10:
+            return
+        g, t, p = (x[both].cpu().numpy() for x in (gt_i, d_pp, pred_i))
+        sums[index["teacher/abs_rel"]] += (compute_depth_metrics(g, t, False)["abs_rel"], 1)
+        sums[index["teacher/ratio"]] += (float(np.median(g) / np.median(t)), 1)
+        student = compute_depth_metrics(g, p, False)["abs_rel"]
+        sums[index["teacher/student_abs_rel"]] += (student, 1)
 
     # ------------------------------------------------------------------ model selection
     def _selection_value(self, val: dict[str, float]) -> float | None:

@@ -211,3 +211,40 @@ def test_a_non_finite_forward_on_one_rank_skips_the_step_on_every_rank(tmp_path)
     assert r1["bad"] and r1["bad"] != r0["bad"], r1
     assert r0["unchanged"] and r1["unchanged"]
     assert not r0["next"] and not r1["next"] and r0["step"] == r1["step"] == 1
+
+
+def test_teacher_depth_diagnosis_on_a_hand_built_image():
+    import numpy as np
+
+    from monopp.trainer import VALIDATION_KEYS
+
+    index = {k: i for i, k in enumerate(VALIDATION_KEYS)}
+    sums = np.zeros((len(VALIDATION_KEYS), 2))
+    gt = torch.full((1, 8, 8), 10.0)
+    teacher = torch.zeros(1, 4, 4)  # network resolution: half the pixels have a D_pp
+    teacher[:, :2] = 12.0
+    student = torch.full((1, 8, 8), 9.0)
+    Trainer._teacher_metrics(sums, index, teacher, gt, student, gt > 0)
+    value = {k: sums[i, 0] / sums[i, 1] for k, i in index.items() if sums[i, 1]}
+    assert value == pytest.approx(
+        {
+            "teacher/coverage": 0.5,
+            "teacher/abs_rel": 0.2,
+            "teacher/ratio": 10 / 12,
+            "teacher/student_abs_rel": 0.1,
+        }
+    )
+
+
+def test_validation_measures_the_teacher_where_there_is_ground_truth(data):
+    train, val = data
+    # an untrained pose net moves less than loss.min_translation (no teacher depth at all:
+    # coverage 0); without the gate and M_cert its random flow gives depths to measure
+    assert Trainer(config(), train, val).validate()["teacher/coverage"] == 0
+    result = Trainer(config("loss.min_translation=0", "loss.certainty_mask=false"), train, val)
+    result = result.validate()
+    assert 0 < result["teacher/coverage"] <= 1
+    assert result["teacher/abs_rel"] > 0 and result["teacher/ratio"] > 0
+    assert result["teacher/student_abs_rel"] > 0
+    no_teacher = Trainer(config("model.teacher=false"), train, val).validate()
+    assert not any(k.startswith("teacher/") for k in no_teacher)

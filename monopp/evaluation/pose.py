@@ -370,7 +370,8 @@ def load_pose_model(path: str | Path, device: Any = "cpu") -> tuple[Any, Any]:
         cfg = config_from_dict(state["config"])
     except Exception as exc:  # noqa: BLE001 - any config problem means the same here
         raise CheckpointError(f"checkpoint '{path}' holds an unreadable config: {exc}") from None
-    net = PoseNet(cfg.model.pose_encoder_layers, "none", cfg.model.pose_translation_scale)
+    m = cfg.model
+    net = PoseNet(m.pose_encoder_layers, "none", m.pose_translation_scale, m.pose_rotation_scale)
     prefix = "pose_net."
     weights = {k[len(prefix) :]: v for k, v in state["model"].items() if k.startswith(prefix)}
     missing, unexpected = net.load_state_dict(weights, strict=False)

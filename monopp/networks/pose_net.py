@@ -25,14 +25,20 @@ class PoseNet(nn.Module):
     Args:
         num_layers: ResNet depth of the encoder (paper: 18).
         pretrained: "none", "imagenet" or a .pth path (see :class:`ResNetEncoder`).
-        translation_scale: metres per unit of the translation output (rotation keeps 0.01).
+        translation_scale: metres per unit of the translation output.
+        rotation_scale: radians per unit of the axis-angle output.
     """
 
     def __init__(
-        self, num_layers: int = 18, pretrained: str = "none", translation_scale: float = POSE_SCALE
+        self,
+        num_layers: int = 18,
+        pretrained: str = "none",
+        translation_scale: float = POSE_SCALE,
+        rotation_scale: float = POSE_SCALE,
     ):
         super().__init__()
         self.translation_scale = float(translation_scale)
+        self.rotation_scale = float(rotation_scale)
         self.encoder = ResNetEncoder(num_layers, pretrained, num_images=2)
         ch = self.encoder.num_ch_enc[-1]
         self.decoder = nn.Sequential(
@@ -49,7 +55,7 @@ class PoseNet(nn.Module):
         """Axis-angle [B,3] and translation [B,3] of T_later_earlier."""
         features = self.encoder(torch.cat([earlier, later], dim=1))
         out = self.decoder(features[-1]).mean(dim=(2, 3))
-        return POSE_SCALE * out[:, :3], self.translation_scale * out[:, 3:]
+        return self.rotation_scale * out[:, :3], self.translation_scale * out[:, 3:]
 
     def forward(self, target: Tensor, source: Tensor, offset: int) -> Tensor:
         """T_src_tgt [B,4,4] for the source at temporal ``offset`` (non-zero) from the target."""

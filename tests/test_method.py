@@ -110,9 +110,11 @@ def test_stage3_skips_scales_1_to_3_and_keeps_every_term(frozen_model, batch, mo
     stage = frozen_model.cfg.schedule.distill
     out, calls = compare(frozen_model, batch, stage, monkeypatch)
     assert calls == {"on": 2, "off": 8}  # 2 sources: scale 0 only, against 4 scales
-    for name in ("mono", "homo", "consist", "smooth_disp", "smooth_flow"):
+    for name in ("mono", "homo", "consist", "smooth_disp"):
         assert float(out.terms[name].detach()) != 0, name  # the comparison is not between zeros
     assert out.terms["res"] == 0 and out.terms["pp"] == 0
+    # the frozen teacher's flow smoothness has weight 0: not computed, logged as 0
+    assert out.weights["smooth_flow"] == 0 and out.terms["smooth_flow"] == 0
     assert out.maps["static_mask"].any()
 
 

@@ -138,6 +138,10 @@ class ModelConfig:
             unit); Monodepth2 uses 0.01 for rotation and translation alike.
         pose_rotation_scale: Multiplier of the pose head's axis-angle output (radians per
             unit; Monodepth2: 0.01). A turn of 2.5 deg a frame needs 4.4 units at 0.01.
+        road_normal: "given": the road normal comes from the data's pitch and roll.
+            "learned": a (pitch, roll) correction of it is trained with the networks (L_homo
+            fixes it), for a camera whose pitch and roll are unknown; logged per epoch and
+            written to the run folder (road_normal.json).
         frozen_teacher_precision: "fp32" or "bf16": precision of the frozen teacher's network
             pass in stage 3 (no gradients; its outputs only feed M_static and L_consist).
             "bf16" runs it under bfloat16 autocast (CPUs with AMX/AVX512-BF16, CUDA).
@@ -156,6 +160,7 @@ class ModelConfig:
     initial_depth: float = 0.0
     pose_translation_scale: float = 0.01
     pose_rotation_scale: float = 0.01
+    road_normal: Literal["given", "learned"] = "given"
     frozen_teacher_precision: Literal["fp32", "bf16"] = "fp32"
 
 
@@ -209,6 +214,9 @@ class LossConfig:
             epipole (>= 0; 0 = the agreement test alone, GEOMETRY.md's M_cert).
         cert_delta: Largest relative change of D_pp under that flow error (> 0); 0.2 matches
             M_static's delta, the tolerance the teacher depth is used with.
+        homo_pose_grad: What the road homography's loss and warps train in the pose: "full"
+            (rotation and translation, the paper) or "translation" (the rotation is left to
+            L_mono; on a turning clip L_homo from a zero pose prefers no rotation at all).
         static_delta: Relative depth disagreement below which a pixel is static (M_static) (> 0).
         min_translation: Pose translation in metres below which a pair contributes nothing to
             the teacher losses (>= 0).
@@ -225,6 +233,7 @@ class LossConfig:
     cert_eps_px: float = 5.0
     cert_flow_px: float = 0.5
     cert_delta: float = 0.2
+    homo_pose_grad: Literal["full", "translation"] = "full"
     static_delta: float = 0.2
     min_translation: float = 0.1
     flat: FlatMaskConfig = field(default_factory=FlatMaskConfig)

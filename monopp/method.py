@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
 from dataclasses import dataclass, field
 
 import torch
@@ -32,6 +33,7 @@ from monopp.geometry import (
     gamma_to_depth,
     homography,
     pixel_grid,
+    road_normal,
     sample,
     signed_flow_to_gamma,
     signed_flow_to_residual_flow,
@@ -119,6 +121,12 @@ class _NetworkAutocast:
         return torch.autocast(self.device_type, dtype=self.dtype, cache_enabled=self.cache_enabled)
 
 
+def _detach_rotation(T: Tensor) -> Tensor:
+    """[B,4,4] pose whose rotation block carries no gradient (the translation still does)."""
+    top = torch.cat([T[:, :3, :3].detach(), T[:, :3, 3:]], dim=2)
+    return torch.cat([top, T[:, 3:]], dim=1)
+
+
 class MonoPP(nn.Module):
     """The student, the pose net and (optionally) the planar-parallax teacher.
 
@@ -159,6 +167,34 @@ class MonoPP(nn.Module):
                 self.scales,
             )
         self.frozen_mono_encoder: ResNetEncoder | None = None
+        # model.road_normal "learned": a (pitch, roll) correction in radians of every
+        # sample's road normal, trained with the rest (L_homo pins it: see road_normal_of)
+        self.road_angles = nn.Parameter(torch.zeros(2)) if m.road_normal == "learned" else None
+
+    # ----------------------------------------------------------------- the road normal
+    def road_normal_of(self, batch: Batch) -> Tensor:
+        """[B,3] road normal the step uses: the sample's, corrected by the learned angles.
+
+        The correction adds to the pitch and roll of each sample's normal (N = (cos p sin r,
+        cos p cos r, sin p), :func:`monopp.geometry.road_normal`); a mirrored sample has its
+        roll mirrored, so its correction's roll changes sign too. L_homo's homography
+        H = K (R - t N^T / h) K^-1 depends on N through t N^T / h, whose rows fix both the
+        length of t and the direction of N: the normal is learnable from the road alone.
+        """
+        if self.road_angles is None:
+            return batch.normal
+        n = batch.normal
+        pitch = torch.asin(n[:, 2].clamp(-1, 1))
+        roll = torch.atan2(n[:, 0], n[:, 1])
+        sign = 1.0 - 2.0 * batch.flipped.to(n.device, n.dtype)
+        return road_normal(pitch + self.road_angles[0], roll + sign * self.road_angles[1])
+
+    def road_correction_deg(self) -> tuple[float, float] | None:
+        """The learned (pitch, roll) correction in degrees (None: model.road_normal given)."""
+        if self.road_angles is None:
+            return None
+        pitch, roll = torch.rad2deg(self.road_angles.detach().float()).tolist()
+        return pitch, roll
 
     # ----------------------------------------------------------------- the teacher freeze
     @property
@@ -190,11 +226,12 @@ class MonoPP(nn.Module):
         return self
 
     def student_parameters(self) -> list[nn.Parameter]:
-        """Parameters trained in every stage (student + pose)."""
+        """Parameters trained in every stage (student + pose + a learned road normal)."""
         return [
             *self.mono_encoder.parameters(),
             *self.depth_decoder.parameters(),
             *self.pose_net.parameters(),
+            *([self.road_angles] if self.road_angles is not None else []),
         ]
 
     def teacher_parameters(self) -> list[nn.Parameter]:
@@ -248,6 +285,8 @@ class MonoPP(nn.Module):
     def _step(self, batch: Batch, stage: StageConfig, teacher_depth: bool = False) -> StepOutput:  # noqa: C901 - the step reads top to bottom
         """:meth:`forward` with autocast off (networks excepted)."""
         cfg_m, cfg_l = self.cfg.model, self.cfg.loss
+        if self.road_angles is not None:  # every use of the normal below sees the learned one
+            batch = dataclasses.replace(batch, normal=self.road_normal_of(batch))
         target, K = batch.target, batch.intrinsics.K
         normal, height = batch.normal, batch.camera_height
         B, _, H, W = target.shape
@@ -289,7 +328,15 @@ class MonoPP(nn.Module):
         }
 
         # 2. road homographies and the homography-warped sources
-        homographies = {o: homography(K, poses[o], normal, height) for o in offsets}
+        # loss.homo_pose_grad "translation": the road homography trains the translation (its
+        # metric length) but not the rotation, which L_mono fixes without the road (a
+        # turning clip: from a zero pose L_homo prefers no rotation; README "Real video")
+        road_poses = (
+            {o: _detach_rotation(poses[o]) for o in offsets}
+            if cfg_l.homo_pose_grad == "translation"
+            else poses
+        )
+        homographies = {o: homography(K, road_poses[o], normal, height) for o in offsets}
         warped_h = {o: warp_with_homography(batch.sources[o], homographies[o]) for o in offsets}
 
         # 3. student

@@ -153,6 +153,7 @@ RUN_FILES = (
     "train_log.jsonl",
     "epochs.jsonl",
     "selection.json",
+    "road_normal.json",
     "tensorboard",
 )
 """What a run writes into its folder (what ``--overwrite`` replaces)."""

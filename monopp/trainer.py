@@ -568,6 +568,24 @@ class Trainer:
         student = compute_depth_metrics(g, p, False)["abs_rel"]
         sums[index["teacher/student_abs_rel"]] += (student, 1)
 
+    def _road_normal_record(self, epoch: int) -> dict[str, Any] | None:
+        """The learned road normal (model.road_normal learned), for the log and the run folder.
+
+        ``pitch_deg`` / ``roll_deg`` apply the learned correction to the configured camera
+        (data.camera_pitch_deg / camera_roll_deg: the pitch and roll of every camera file
+        without its own); ``correction_deg`` is the correction itself.
+        """
+        correction = self.model.road_correction_deg()
+        if correction is None:
+            return None
+        d = self.cfg.data
+        return {
+            "epoch": epoch,
+            "pitch_deg": d.camera_pitch_deg + correction[0],
+            "roll_deg": d.camera_roll_deg + correction[1],
+            "correction_deg": {"pitch": correction[0], "roll": correction[1]},
+        }
+
     # ------------------------------------------------------------------ model selection
     def _selection_value(self, val: dict[str, float]) -> float | None:
         """The value best.pt minimises (None: this validation did not give it)."""
@@ -758,8 +776,16 @@ class Trainer:
         if best:
             parts.append("-> best.pt")
         parts.append(f"{summary['seconds']:.1f}s")
-        self._print(" | ".join(parts))
         summary = {**summary, "selection_value": value, "best": best}
+        road = self._road_normal_record(summary["epoch"])
+        if road is not None:
+            summary["road_normal"] = road
+            angles = f"road pitch {road['pitch_deg']:+.2f} roll {road['roll_deg']:+.2f} deg"
+            parts.insert(-1, angles)
+            _write_json(self.run_dir / "road_normal.json", road)
+            for k in ("pitch_deg", "roll_deg"):
+                self._writer.add_scalar(f"road/{k}", road[k], self.step)
+        self._print(" | ".join(parts))
         with open(self.run_dir / "epochs.jsonl", "a") as f:
             f.write(json.dumps(summary) + "\n")
 

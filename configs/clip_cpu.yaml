@@ -1,0 +1,52 @@
+# MonoPP on one short real clip (tens of frames) on a 2-core CPU, from scratch, in minutes.
+# DATA holds the frames folder(s) and camera.yaml (fx, fy, cx, cy, image_width, image_height,
+# camera_height; pitch/roll optional). Write the split first (README "Real video"):
+#   python -m monopp.data.folder --data-path DATA --out SPLITS/clip/train_files.txt \
+#       --val-out SPLITS/clip/val_files.txt --val-fraction 0.1
+#   python -m monopp.train --config configs/clip_cpu.yaml data.data_path=DATA \
+#       data.splits_dir=SPLITS --run-dir RUN
+# What differs from configs/kitti_monopp.yaml, and why: see README "Real video" (measured).
+data:
+  dataset: folder
+  data_path: data/clip
+  splits_dir: splits_clip
+  split: clip
+  height: 64                 # pixels, multiple of 32: CPU-sized
+  width: 192
+  num_workers: 2
+  flip_prob: 0.5
+
+model:
+  mono_encoder_layers: 18
+  warp_encoder_layers: 18
+  pose_encoder_layers: 18
+  pretrained: none           # no downloads
+  num_scales: 1
+  initial_depth: 10.0
+  pose_translation_scale: 1.0
+  pose_rotation_scale: 0.1   # radians per unit: a real turn (2.5 deg a frame) is 0.44 units
+
+loss:
+  flat:
+    prior_fallback: 0.3
+
+optim:
+  batch_size: 4
+  learning_rate: 3.0e-4
+
+schedule:                    # 5 / 15 / 5 proportions; L_homo from the first step
+  warmup:
+    epochs: 4
+    homo: 10.0
+  homography:
+    epochs: 16
+    homo: 10.0
+  distill:
+    epochs: 4
+    homo: 10.0
+
+train:
+  run_dir: runs/clip
+  log_every_steps: 5
+  image_log_every_steps: 0
+  checkpoint_every_steps: 0

@@ -1,0 +1,113 @@
+"""model.road_normal learned: L_homo alone recovers a camera's unknown pitch and roll."""
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from monopp.batch import collate
+from monopp.config import load_config
+from monopp.data.synthetic import make_scene
+from monopp.geometry import homography, road_normal, warp_with_homography
+from monopp.losses import homography_loss
+from monopp.method import MonoPP
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = str(ROOT / "configs" / "synthetic_tiny.yaml")
+PITCH, ROLL = 2.0, 1.0  # degrees: the true camera, which the data below does not tell
+
+
+@pytest.fixture(scope="module")
+def scene():
+    # 3 frames of a camera pitched 2 deg down and rolled 1 deg; road = label 1. At 256x96
+    # the photometric minimum sits up to 0.3 deg from the truth (seeds 3-5: pitch 1.70-1.81,
+    # roll 0.97-1.47); at 512x160 within 0.12 deg.
+    return make_scene(width=512, height=160, num_frames=3, seed=3, pitch_deg=PITCH, roll_deg=ROLL)
+
+
+def _model():
+    cfg = load_config([TINY], ["model.num_scales=1", "model.road_normal=learned"])
+    return MonoPP(cfg)
+
+
+def _batch(scene, flipped=False):
+    from monopp.batch import Sample
+
+    def img(k):
+        return torch.as_tensor(scene.images[k]).permute(2, 0, 1).float()
+
+    sample = Sample(
+        target=img(1),
+        sources={-1: img(0), 1: img(2)},
+        target_aug=img(1),
+        sources_aug={-1: img(0), 1: img(2)},
+        K=torch.as_tensor(scene.K).float(),
+        camera_height=float(scene.height),
+        normal=road_normal(0.0, 0.0)[0],  # "unknown": the level camera's normal
+        flipped=flipped,
+    )
+    return collate([sample])
+
+
+def test_the_learned_correction_is_added_to_pitch_and_roll_and_mirrors_with_a_flip(scene):
+    model = _model()
+    with torch.no_grad():
+        model.road_angles.copy_(torch.deg2rad(torch.tensor([PITCH, ROLL])))
+    n = model.road_normal_of(_batch(scene))
+    pitch, roll = torch.deg2rad(torch.tensor([[PITCH], [ROLL]]))
+    expected = road_normal(pitch, roll)
+    assert torch.allclose(n, expected, atol=1e-6)
+    assert torch.allclose(n, torch.as_tensor(scene.normals[1]).float()[None], atol=1e-5)
+    mirrored = model.road_normal_of(_batch(scene, flipped=True))
+    assert torch.allclose(mirrored, expected * torch.tensor([-1.0, 1.0, 1.0]), atol=1e-6)
+    assert model.road_correction_deg() == pytest.approx((PITCH, ROLL), abs=1e-4)
+    assert model.road_angles is not None and any(
+        p is model.road_angles for p in model.student_parameters()
+    )
+
+
+def _scaled(T, s):
+    """T with its translation multiplied by s (differentiable in s)."""
+    column = torch.cat([T[:, :3, 3:] * s, T[:, 3:, 3:]], dim=1)
+    return torch.cat([T[:, :, :3], column], dim=2)
+
+
+def _fit(scene, free_scale: bool, steps: int = 150):
+    """Minimise L_homo on the GT road over the angles (and the translation's length)."""
+    model = _model()
+    batch = _batch(scene)
+    road = torch.as_tensor(scene.labels[1] == 1)[None, None]
+    poses = {o: torch.as_tensor(scene.relative_pose(1 + o, 1)).float()[None] for o in (-1, 1)}
+    log_scale = torch.zeros(1, requires_grad=True)
+    params = [model.road_angles, *([log_scale] if free_scale else [])]
+    optimiser = torch.optim.Adam(params, lr=2e-3)
+    for _ in range(steps):
+        optimiser.zero_grad()
+        normal = model.road_normal_of(batch)
+        warped, valid = [], []
+        for o, T in poses.items():
+            T = _scaled(T, log_scale.exp())
+            H = homography(batch.intrinsics.K, T, normal, batch.camera_height)
+            w, v = warp_with_homography(batch.sources[o], H)
+            warped.append(w)
+            valid.append(v)
+        loss = homography_loss(batch.target, warped, valid, [road], 0.85)
+        loss.backward()
+        optimiser.step()
+    return model.road_correction_deg(), float(log_scale.detach().exp())
+
+
+def test_l_homo_recovers_pitch_and_roll_with_the_true_pose(scene):
+    (pitch, roll), _ = _fit(scene, free_scale=False)
+    assert pitch == pytest.approx(PITCH, abs=0.3)
+    assert roll == pytest.approx(ROLL, abs=0.3)
+
+
+@pytest.mark.slow
+def test_l_homo_recovers_the_angles_and_the_translation_length_together(scene):
+    # pitch and the translation's length trade off along the road's flow (measured: pitch
+    # 1.68 deg with the length free, 1.88 with it fixed): a looser bound than the angles alone
+    (pitch, roll), scale = _fit(scene, free_scale=True, steps=250)
+    assert pitch == pytest.approx(PITCH, abs=0.4)
+    assert roll == pytest.approx(ROLL, abs=0.3)
+    assert scale == pytest.approx(1.0, abs=0.05)

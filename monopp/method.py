@@ -121,12 +121,6 @@ class _NetworkAutocast:
         return torch.autocast(self.device_type, dtype=self.dtype, cache_enabled=self.cache_enabled)
 
 
-def _detach_rotation(T: Tensor) -> Tensor:
-    """[B,4,4] pose whose rotation block carries no gradient (the translation still does)."""
-    top = torch.cat([T[:, :3, :3].detach(), T[:, :3, 3:]], dim=2)
-    return torch.cat([top, T[:, 3:]], dim=1)
-
-
 class MonoPP(nn.Module):
     """The student, the pose net and (optionally) the planar-parallax teacher.
 
@@ -317,9 +311,17 @@ class MonoPP(nn.Module):
             weights.update(res=0.0, pp=0.0, consist=0.0)
 
         # 1. poses
+        # loss.homo_pose_grad "translation": the road homography trains the translation (its
+        # metric length) but not the rotation, which L_mono fixes without the road (a
+        # turning clip: from a zero pose L_homo prefers no rotation; README "Real video")
+        road_copy = cfg_l.homo_pose_grad == "translation"
         with self._networks():
-            poses = {o: self.pose_net(batch.target_aug, batch.sources_aug[o], o) for o in offsets}
-        poses = {o: p.float() for o, p in poses.items()}
+            both = {
+                o: self.pose_net(batch.target_aug, batch.sources_aug[o], o, road_copy)
+                for o in offsets
+            }
+        poses = {o: (p[0] if road_copy else p).float() for o, p in both.items()}
+        road_poses = {o: p[1].float() for o, p in both.items()} if road_copy else poses
         # Standstill pairs carry no parallax. |T| is metric only once L_homo acts on the pose;
         # before that (warm-up) only exactly-still pairs are dropped (v_min does the rest).
         threshold = cfg_l.min_translation if stage.homo > 0 else 1e-6
@@ -328,14 +330,6 @@ class MonoPP(nn.Module):
         }
 
         # 2. road homographies and the homography-warped sources
-        # loss.homo_pose_grad "translation": the road homography trains the translation (its
-        # metric length) but not the rotation, which L_mono fixes without the road (a
-        # turning clip: from a zero pose L_homo prefers no rotation; README "Real video")
-        road_poses = (
-            {o: _detach_rotation(poses[o]) for o in offsets}
-            if cfg_l.homo_pose_grad == "translation"
-            else poses
-        )
         homographies = {o: homography(K, road_poses[o], normal, height) for o in offsets}
         warped_h = {o: warp_with_homography(batch.sources[o], homographies[o]) for o in offsets}
 

@@ -617,7 +617,7 @@ class Trainer:
             "selection": self.selection,
             "nonfinite_in_a_row": self.nonfinite_in_a_row,
             "log_lines": dict(self.log_lines),
-            "rng": rng_state(),
+            "rng": rng_state(self.device),  # host generators + this device's CUDA state
         }
 
     def save(self, path: str | Path) -> Path:
@@ -663,7 +663,7 @@ class Trainer:
         self.nonfinite_in_a_row = state["nonfinite_in_a_row"]
         # None = unknown (a checkpoint from before these counts): keep the logs as they are
         self.log_lines = dict(state.get("log_lines") or dict.fromkeys(self.log_lines))
-        set_rng_state(state["rng"])
+        set_rng_state(state["rng"], self.device)  # CPU copies: a CUDA map_location is fine
 
     # ------------------------------------------------------------------ logging
     def _print(self, text: str) -> None:

@@ -57,11 +57,25 @@ class PoseNet(nn.Module):
         out = self.decoder(features[-1]).mean(dim=(2, 3))
         return self.rotation_scale * out[:, :3], self.translation_scale * out[:, 3:]
 
-    def forward(self, target: Tensor, source: Tensor, offset: int) -> Tensor:
-        """T_src_tgt [B,4,4] for the source at temporal ``offset`` (non-zero) from the target."""
+    def forward(
+        self, target: Tensor, source: Tensor, offset: int, road_copy: bool = False
+    ) -> Tensor | tuple[Tensor, Tensor]:
+        """T_src_tgt [B,4,4] for the source at temporal ``offset`` (non-zero) from the target.
+
+        ``road_copy``: also return the same pose built from a detached rotation, (T, T_road):
+        T_road's gradient reaches the translation output only (for a source before the
+        target the inverted translation -R^T t mixes both, so detaching after the inversion
+        would not do). One network pass either way.
+        """
         if offset == 0:
             raise ValueError("offset must be non-zero: 0 is the target frame itself")
         earlier, later = (source, target) if offset < 0 else (target, source)
         axis_angle, translation = self.motion(earlier, later)
-        T_later_earlier = make_pose(axis_angle_to_matrix(axis_angle), translation)
-        return invert_pose(T_later_earlier) if offset < 0 else T_later_earlier
+
+        def pose(rotation: Tensor) -> Tensor:
+            T_later_earlier = make_pose(axis_angle_to_matrix(rotation), translation)
+            return invert_pose(T_later_earlier) if offset < 0 else T_later_earlier
+
+        if not road_copy:
+            return pose(axis_angle)
+        return pose(axis_angle), pose(axis_angle.detach())

@@ -86,7 +86,7 @@ class StepOutput:
     depth: Tensor  # [B,1,H,W] metres
     poses: dict[int, Tensor]
     maps: dict[str, Tensor] = field(default_factory=dict)  # images for TensorBoard (detached)
-    moving_fraction: float = 0.0
+    moving_fraction: Tensor | float = 0.0  # 0-d tensor: read with the terms, one sync a step
 
 
 def _upsample(x: Tensor, size: tuple[int, int]) -> Tensor:
@@ -468,7 +468,7 @@ class MonoPP(nn.Module):
             maps.update(gamma=teacher[0][o0].gamma.detach(), cert_mask=teacher[0][o0].cert)
         if static is not None:
             maps["static_mask"] = static
-        moving_fraction = float(torch.stack([moving[o].float().mean() for o in offsets]).mean())
+        moving_fraction = torch.stack([moving[o].float().mean() for o in offsets]).mean()
         return StepOutput(
             loss=loss,
             terms=terms,

@@ -230,6 +230,8 @@ class Trainer:
         self.cfg = cfg
         self.dist = dist or DistInfo()
         self.device = _resolve_device(cfg.train.device)
+        if self.device.type == "cuda":  # one input size for the whole run: tune conv kernels once
+            torch.backends.cudnn.benchmark = True
         if self.dist.enabled and self.device.type == "cuda":
             self.device = torch.device("cuda", self.dist.local_rank)
         seed_everything(cfg.train.seed)
@@ -353,8 +355,12 @@ class Trainer:
         local_bad = ~torch.isfinite(values[[0, *(1 + i for i in weighted)]]).all()
         # one decision for all ranks: a rank that skips backward alone would leave the
         # others waiting in the gradient all-reduce
-        host = torch.cat([values, any_rank(local_bad).float().reshape(1)]).cpu()
-        loss, terms = float(host[0]), dict(zip(TERM_NAMES, host[1:-1].tolist(), strict=True))
+        extra = [torch.as_tensor(out.moving_fraction, dtype=torch.float32, device=values.device)]
+        extra.append(any_rank(local_bad).float())
+        host = torch.cat([values, torch.stack(extra)]).cpu()
+        n = len(TERM_NAMES)
+        loss, terms = float(host[0]), dict(zip(TERM_NAMES, host[1 : 1 + n].tolist(), strict=True))
+        moving_fraction = float(host[-2])
         bad: list[str] = []
         if host[-1] > 0:
             bad = [TERM_NAMES[i] for i in weighted if not math.isfinite(host[1 + i])]
@@ -386,13 +392,13 @@ class Trainer:
                     f"{self.nonfinite_in_a_row} steps in a row had non-finite values "
                     f"({', '.join(bad)}); stopping (train.max_nonfinite_steps)"
                 )
-            return StepResult(float("nan"), terms, self.stage_name, True, bad, out.moving_fraction)
+            return StepResult(float("nan"), terms, self.stage_name, True, bad, moving_fraction)
         self.nonfinite_in_a_row = 0
         self.scaler.step(self.optimizer)
         self.scaler.update()
         self.step += 1
         self._last_maps = (batch, out) if self._wants_images() else None
-        return StepResult(loss, terms, self.stage_name, False, [], out.moving_fraction)
+        return StepResult(loss, terms, self.stage_name, False, [], moving_fraction)
 
     # ------------------------------------------------------------------ the loop
     def _loader(self, dataset: Dataset, sampler: Sampler) -> DataLoader:

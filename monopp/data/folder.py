@@ -397,9 +397,15 @@ def sequence_thumbnails(path: Path, width: int = 64) -> np.ndarray:
     thumbs = []
     if path.is_dir():
         for frame in list_frames(path):
-            with Image.open(frame) as img:
-                img.draft("L", (width * 4, width * 4))
-                thumbs.append(_thumbnail(img, width))
+            try:
+                with Image.open(frame) as img:
+                    img.draft("L", (width * 4, width * 4))
+                    thumbs.append(_thumbnail(img, width))
+            except (OSError, SyntaxError, ValueError) as error:
+                # stop: a frame training cannot read either must not end up in the split
+                raise DataError(
+                    f"unreadable frame {frame}: {error} (replace or delete it, then rerun)"
+                ) from error
     else:
         import cv2
 

@@ -181,3 +181,15 @@ def test_missing_camera_file_is_an_error(tmp_path):
     (tmp_path / "s.txt").write_text("d 1\n")
     with pytest.raises(DataError, match=r"no camera file for sequence .*write camera.yaml"):
         FolderDataset(tmp_path, tmp_path / "s.txt", 24, 32)[0]
+
+
+def test_split_tool_names_a_truncated_frame_in_one_line_and_writes_nothing(tmp_path, capsys):
+    write_frames(tmp_path / "drive", [0, 1, 2, 3, 4])
+    bad = tmp_path / "drive" / "frame_0002.png"
+    bad.write_bytes(bad.read_bytes()[:200])  # cut inside the pixel data
+    out = tmp_path / "splits" / "train_files.txt"
+    status = main(["--data-path", str(tmp_path), "--out", str(out)])
+    err = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
+    assert status == 1 and len(err) == 1  # (besides the progress bar)
+    assert "unreadable frame" in err[0] and str(bad) in err[0] and "Traceback" not in err[0]
+    assert not out.exists()

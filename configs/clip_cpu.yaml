@@ -14,7 +14,7 @@ data:
   height: 64                 # pixels, multiple of 32: CPU-sized
   width: 192
   num_workers: 2
-  flip_prob: 0.5
+  flip_prob: 0.0             # a clip that turns one way: mirroring makes its mean turn zero
 
 model:
   mono_encoder_layers: 18
@@ -25,8 +25,10 @@ model:
   initial_depth: 10.0
   pose_translation_scale: 1.0
   pose_rotation_scale: 0.1   # radians per unit: a real turn (2.5 deg a frame) is 0.44 units
+  road_normal: learned       # the camera files give no pitch / roll: learn a correction
 
 loss:
+  homo_pose_grad: translation  # L_homo trains the translation; L_mono the rotation
   flat:
     prior_fallback: 0.3
 

@@ -1,34 +1,19 @@
 """Two DDP processes on CPU (gloo): the replicas stay identical step after step."""
 
-import os
-import socket
-
 import torch
 import torch.multiprocessing as mp
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from ddp_helpers import free_port, join
 
 
 def _worker(rank: int, port: int, out: str) -> None:
-    import sys
-
-    sys.path.insert(0, os.path.dirname(__file__))
     from synthetic_samples import SceneSamples
 
     from monopp.batch import collate
     from monopp.config import load_config
     from monopp.trainer import Trainer
-    from monopp.utils.distributed import init_distributed, shutdown_distributed
+    from monopp.utils.distributed import shutdown_distributed
 
-    os.environ.update(
-        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE="2"
-    )
-    torch.set_num_threads(1)
-    dist = init_distributed("cpu", timeout_s=120)
+    dist = join(rank, port, timeout_s=120)
     cfg = load_config(
         ["configs/synthetic_tiny.yaml"], ["model.num_scales=1", "train.val_every_epochs=0"]
     )
@@ -45,7 +30,7 @@ def _worker(rank: int, port: int, out: str) -> None:
 
 
 def test_ddp_two_processes_keep_identical_parameters(tmp_path):
-    mp.spawn(_worker, args=(_free_port(), str(tmp_path)), nprocs=2, join=True)
+    mp.spawn(_worker, args=(free_port(), str(tmp_path)), nprocs=2, join=True)
     a = torch.load(tmp_path / "rank0.pt")
     b = torch.load(tmp_path / "rank1.pt")
     assert a.keys() == b.keys()

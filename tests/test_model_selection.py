@@ -2,13 +2,12 @@
 
 import json
 import math
-import os
-import socket
 from pathlib import Path
 
 import pytest
 import torch
 import torch.multiprocessing as mp
+from ddp_helpers import free_port, join
 from synthetic_samples import SceneSamples
 
 from monopp.config import load_config
@@ -109,26 +108,12 @@ def test_selection_value_is_the_same_quantity_in_every_stage(data):
 # ----------------------------------------------------------------------------- DDP, gloo
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _validate_worker(rank: int, port: int, out: str) -> None:
-    import sys
-
-    sys.path.insert(0, os.path.dirname(__file__))
     import torch.distributed as dist
-    from synthetic_samples import SceneSamples
 
-    from monopp.utils.distributed import init_distributed, shutdown_distributed
+    from monopp.utils.distributed import shutdown_distributed
 
-    os.environ.update(
-        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE="2"
-    )
-    torch.set_num_threads(1)
-    info = init_distributed("cpu", timeout_s=60)
+    info = join(rank, port)
     calls = []
     real = dist.all_reduce
 
@@ -148,7 +133,7 @@ def _validate_worker(rank: int, port: int, out: str) -> None:
 
 
 def test_validation_collectives_match_across_ranks_when_one_rank_has_no_data(data, tmp_path):
-    mp.spawn(_validate_worker, args=(_free_port(), str(tmp_path)), nprocs=2, join=True)
+    mp.spawn(_validate_worker, args=(free_port(), str(tmp_path)), nprocs=2, join=True)
     r0 = torch.load(tmp_path / "rank0.pt", weights_only=False)
     r1 = torch.load(tmp_path / "rank1.pt", weights_only=False)
     assert r0["calls"] == r1["calls"] == [(len(VALIDATION_KEYS), 2)]
@@ -162,19 +147,10 @@ def test_validation_collectives_match_across_ranks_when_one_rank_has_no_data(dat
 
 
 def _skip_worker(rank: int, port: int, out: str) -> None:
-    import sys
-
-    sys.path.insert(0, os.path.dirname(__file__))
-    from synthetic_samples import SceneSamples
-
     from monopp.batch import collate
-    from monopp.utils.distributed import init_distributed, shutdown_distributed
+    from monopp.utils.distributed import shutdown_distributed
 
-    os.environ.update(
-        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE="2"
-    )
-    torch.set_num_threads(1)
-    info = init_distributed("cpu", timeout_s=60)
+    info = join(rank, port)
     data = SceneSamples(n=2, first_seed=rank)
     trainer = Trainer(config(), data, dist=info)
     batch = collate([data[0], data[1]])
@@ -203,7 +179,7 @@ def _skip_worker(rank: int, port: int, out: str) -> None:
 
 
 def test_a_non_finite_forward_on_one_rank_skips_the_step_on_every_rank(tmp_path):
-    mp.spawn(_skip_worker, args=(_free_port(), str(tmp_path)), nprocs=2, join=True)
+    mp.spawn(_skip_worker, args=(free_port(), str(tmp_path)), nprocs=2, join=True)
     r0 = torch.load(tmp_path / "rank0.pt", weights_only=False)
     r1 = torch.load(tmp_path / "rank1.pt", weights_only=False)
     assert r0["skipped"] and r1["skipped"]

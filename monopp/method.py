@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import torch
@@ -37,6 +38,7 @@ from monopp.geometry import (
     sample,
     signed_flow_to_gamma,
     signed_flow_to_residual_flow,
+    source_camera_centre,
     warp_with_depth,
     warp_with_homography,
 )
@@ -164,6 +166,12 @@ class MonoPP(nn.Module):
         # model.road_normal "learned": a (pitch, roll) correction in radians of every
         # sample's road normal, trained with the rest (L_homo pins it: see road_normal_of)
         self.road_angles = nn.Parameter(torch.zeros(2)) if m.road_normal == "learned" else None
+        # model.road_normal "motion": the camera pitch from the direction of travel (a
+        # running estimate in radians, NaN until the first moving batch; see update_road_pitch)
+        if m.road_normal == "motion":
+            self.register_buffer("road_pitch", torch.full((1,), float("nan")))
+        else:
+            self.road_pitch = None
 
     # ----------------------------------------------------------------- the road normal
     def road_normal_of(self, batch: Batch) -> Tensor:
@@ -175,20 +183,62 @@ class MonoPP(nn.Module):
         H = K (R - t N^T / h) K^-1 depends on N through t N^T / h, whose rows fix both the
         length of t and the direction of N: the normal is learnable from the road alone.
         """
-        if self.road_angles is None:
-            return batch.normal
         n = batch.normal
         pitch = torch.asin(n[:, 2].clamp(-1, 1))
         roll = torch.atan2(n[:, 0], n[:, 1])
-        sign = 1.0 - 2.0 * batch.flipped.to(n.device, n.dtype)
-        return road_normal(pitch + self.road_angles[0], roll + sign * self.road_angles[1])
+        if self.road_angles is not None:
+            sign = 1.0 - 2.0 * batch.flipped.to(n.device, n.dtype)
+            return road_normal(pitch + self.road_angles[0], roll + sign * self.road_angles[1])
+        if self.road_pitch is not None and not torch.isnan(self.road_pitch).item():
+            return road_normal(self.road_pitch.to(n.dtype).expand_as(pitch), roll)
+        return n
+
+    @torch.no_grad()
+    def update_road_pitch(self, poses: dict[int, Tensor], rate: float = 0.02) -> None:
+        """model.road_normal "motion": fold one batch's direction of travel into the pitch.
+
+        A car moves along its road, so the direction of travel lies in the road plane and the
+        road normal is perpendicular to it: a camera pitched down by p sees that direction
+        at (0, -sin p, cos p), so p = atan2(-d_y, d_z). d is the sum over the batch of the
+        source camera centres (:func:`monopp.geometry.source_camera_centre`), each signed by
+        its offset so that all point forwards; scale-free, and it uses only the direction of
+        the pose, which L_mono learns without the road. A batch moving less than
+        ``loss.min_translation`` a pair, or whose direction is more than 20 deg off the
+        optical axis (a pose net still finding its bearings), is not used. The estimate is
+        a running mean (``rate`` per batch), a buffer: checkpointed, and broadcast from rank
+        0 under DDP.
+        """
+        total, count = None, 0
+        for o, T in poses.items():
+            d = (source_camera_centre(T.detach().float()) * (1.0 if o > 0 else -1.0)).sum(0)
+            total = d if total is None else total + d
+            count += T.shape[0]
+        length = float(total.norm())
+        if length / count < self.cfg.loss.min_translation:
+            return
+        if math.degrees(math.acos(max(-1.0, min(1.0, float(total[2]) / length)))) > 20.0:
+            return
+        pitch = torch.atan2(-total[1], total[2]).reshape(1).to(self.road_pitch)
+        if torch.isnan(self.road_pitch).item():
+            self.road_pitch.copy_(pitch)
+        else:
+            self.road_pitch.add_(rate * (pitch - self.road_pitch))
 
     def road_correction_deg(self) -> tuple[float, float] | None:
-        """The learned (pitch, roll) correction in degrees (None: model.road_normal given)."""
+        """The learned (pitch, roll) correction in degrees (None: not model.road_normal learned)."""
         if self.road_angles is None:
             return None
         pitch, roll = torch.rad2deg(self.road_angles.detach().float()).tolist()
         return pitch, roll
+
+    def road_pitch_deg(self) -> float | None:
+        """The pitch from the direction of travel in degrees (None: no estimate).
+
+        Only with model.road_normal "motion", after the first moving batch.
+        """
+        if self.road_pitch is None or torch.isnan(self.road_pitch).item():
+            return None
+        return math.degrees(float(self.road_pitch))
 
     # ----------------------------------------------------------------- the teacher freeze
     @property
@@ -322,6 +372,11 @@ class MonoPP(nn.Module):
             }
         poses = {o: (p[0] if road_copy else p).float() for o, p in both.items()}
         road_poses = {o: p[1].float() for o, p in both.items()} if road_copy else poses
+        if self.road_pitch is not None:  # model.road_normal "motion"
+            if self.training and torch.is_grad_enabled():
+                self.update_road_pitch(poses)
+            batch = dataclasses.replace(batch, normal=self.road_normal_of(batch))
+            normal = batch.normal
         # Standstill pairs carry no parallax. |T| is metric only once L_homo acts on the pose;
         # before that (warm-up) only exactly-still pairs are dropped (v_min does the rest).
         threshold = cfg_l.min_translation if stage.homo > 0 else 1e-6

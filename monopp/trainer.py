@@ -581,10 +581,14 @@ class Trainer:
         (data.camera_pitch_deg / camera_roll_deg: the pitch and roll of every camera file
         without its own); ``correction_deg`` is the correction itself.
         """
+        d = self.cfg.data
+        motion = self.model.road_pitch_deg()
+        if motion is not None:
+            return {"epoch": epoch, "pitch_deg": motion, "roll_deg": d.camera_roll_deg,
+                    "source": "direction of travel"}  # fmt: skip
         correction = self.model.road_correction_deg()
         if correction is None:
             return None
-        d = self.cfg.data
         return {
             "epoch": epoch,
             "pitch_deg": d.camera_pitch_deg + correction[0],

@@ -111,3 +111,26 @@ def test_l_homo_recovers_the_angles_and_the_translation_length_together(scene):
     assert pitch == pytest.approx(PITCH, abs=0.4)
     assert roll == pytest.approx(ROLL, abs=0.3)
     assert scale == pytest.approx(1.0, abs=0.05)
+
+
+def test_the_pitch_from_the_direction_of_travel_on_a_pitched_camera():
+    """model.road_normal motion: the true poses of a 2 deg pitched, 1 deg rolled camera."""
+    scene = make_scene(width=128, height=64, num_frames=6, seed=5, pitch_deg=PITCH, roll_deg=ROLL)
+    cfg = load_config([TINY], ["model.num_scales=1", "model.road_normal=motion"])
+    model = MonoPP(cfg)
+    assert model.road_pitch_deg() is None  # no estimate before a moving batch
+    for t in range(1, 5):
+        poses = {o: torch.as_tensor(scene.relative_pose(t + o, t)).float()[None] for o in (-1, 1)}
+        model.update_road_pitch(poses)
+    assert model.road_pitch_deg() == pytest.approx(PITCH, abs=0.1)
+    # the step's normal: that pitch, with the sample's own roll
+    batch = _batch(scene)
+    batch.normal = road_normal(0.0, torch.deg2rad(torch.tensor([ROLL])))
+    n = model.road_normal_of(batch)
+    assert torch.allclose(n, torch.as_tensor(scene.normals[1]).float()[None], atol=2e-3)
+    # a standing car tells nothing: the estimate stays
+    still = {o: torch.eye(4)[None] for o in (-1, 1)}
+    before = model.road_pitch_deg()
+    model.update_road_pitch(still)
+    assert model.road_pitch_deg() == before
+    assert "road_pitch" in model.state_dict()  # checkpointed with the model

@@ -50,14 +50,22 @@ def front_road_box(height: int, width: int) -> tuple[slice, slice]:
     return slice(top, height), slice(left, right)
 
 
+def _first(*values):
+    return next(v for v in values if v is not None)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", required=True)
     parser.add_argument("--frames", required=True, help="folder of the clip's frames")
     parser.add_argument("--camera", required=True, help="the clip's camera.yaml")
     parser.add_argument("--camera-height", type=float, help="default: the camera file's")
-    parser.add_argument("--pitch-deg", type=float, help="default: the camera file's, else 0")
-    parser.add_argument("--roll-deg", type=float, help="default: the camera file's, else 0")
+    parser.add_argument(
+        "--pitch-deg", type=float, help="default: RUN/road_normal.json's, the camera file's, 0"
+    )
+    parser.add_argument(
+        "--roll-deg", type=float, help="default: RUN/road_normal.json's, the camera file's, 0"
+    )
     parser.add_argument("--json", help="write the per-frame values here")
     args = parser.parse_args(argv)
 
@@ -85,8 +93,11 @@ def main(argv: list[str] | None = None) -> int:
     h = args.camera_height if args.camera_height is not None else camera.get("camera_height")
     if h is None:
         h = cfg.data.camera_height
-    pitch = args.pitch_deg if args.pitch_deg is not None else camera.get("pitch_deg") or 0.0
-    roll = args.roll_deg if args.roll_deg is not None else camera.get("roll_deg") or 0.0
+    # the pitch / roll the run estimated (model.road_normal learned or motion), else the file's
+    estimated = Path(args.checkpoint).resolve().parent.parent / "road_normal.json"
+    road = json.loads(estimated.read_text()) if estimated.is_file() else {}
+    pitch = _first(args.pitch_deg, road.get("pitch_deg"), camera.get("pitch_deg"), 0.0)
+    roll = _first(args.roll_deg, road.get("roll_deg"), camera.get("roll_deg"), 0.0)
     plane = road_plane_depth(K, H, W, h, pitch, roll)
     rows, cols = front_road_box(H, W)
 
@@ -110,7 +121,10 @@ def main(argv: list[str] | None = None) -> int:
         return (f"{name}: median {np.median(v):.3f} (min {v.min():.3f}, max {v.max():.3f})"
                 f"{target}")  # fmt: skip
 
-    print(f"{args.checkpoint}: {len(frames)} frames at {W}x{H}, camera {h} m, pitch {pitch} deg")
+    print(
+        f"{args.checkpoint}: {len(frames)} frames at {W}x{H}, camera {h} m, "
+        f"pitch {pitch:.2f} deg, roll {roll:.2f} deg"
+    )
     print(line("depth p95/p5", spread, f"; frames >= 4: {np.mean(np.array(spread) >= 4):.0%}"))
     print(line("front road depth / plane depth", road, " (target 1 +- 0.1)"))
     print(line("camera height implied by the road, m", heights))

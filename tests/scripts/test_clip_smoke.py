@@ -1,0 +1,97 @@
+"""The README's real-video commands on 8 real KITTI odometry frames (skips without ../shared)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+CLIP = ROOT.parent / "shared/data/kitti_odometry_clips/VisualOdometry/KITTI_sequence_2"
+FRAMES = 8
+
+pytestmark = pytest.mark.skipif(
+    not (CLIP / "poses.txt").is_file() or len(list((CLIP / "image_l").glob("*.png"))) < FRAMES,
+    reason="../shared/data/kitti_odometry_clips/.../KITTI_sequence_2 not present",
+)
+
+CAMERA = """fx: 718.856
+fy: 718.856
+cx: 607.1928
+cy: 185.2157
+image_width: 1241
+image_height: 376
+camera_height: 1.65
+"""
+
+
+def run(*args, timeout=600):
+    done = subprocess.run(
+        [sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    return done.stdout
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    """DATA (frames + camera.yaml), SPLITS and ODO (odometry layout) for the first 8 frames."""
+    root = tmp_path_factory.mktemp("clip")
+    frames = sorted((CLIP / "image_l").glob("*.png"))[:FRAMES]
+    (root / "data" / "frames").mkdir(parents=True)
+    odo = root / "odo" / "sequences" / "02" / "image_2"
+    odo.mkdir(parents=True)
+    for f in frames:
+        (root / "data" / "frames" / f.name).symlink_to(f)
+        (odo / f.name).symlink_to(f)
+    (root / "data" / "camera.yaml").write_text(CAMERA)
+    (root / "odo" / "poses").mkdir()
+    poses = (CLIP / "poses.txt").read_text().splitlines()[:FRAMES]
+    (root / "odo" / "poses" / "02.txt").write_text("\n".join(poses) + "\n")
+    return root
+
+
+def test_grey_frames_load_as_three_equal_channels(clip):
+    from monopp.config import load_config
+    from monopp.data.loader import build_dataset
+
+    split = clip / "one" / "clip"
+    split.mkdir(parents=True)
+    (split / "train_files.txt").write_text("frames 3\n")
+    cfg = load_config(
+        [str(ROOT / "configs/clip_cpu.yaml")],
+        [f"data.data_path={clip / 'data'}", f"data.splits_dir={clip / 'one'}"],
+    )
+    sample = build_dataset(cfg.data, mode="train")[0]
+    image = sample.target.numpy()
+    assert image.shape == (3, 64, 192) and image.std() > 0.05
+    assert np.array_equal(image[0], image[1]) and np.array_equal(image[1], image[2])
+
+
+def test_split_train_check_and_pose_evaluation(clip):
+    data, splits, run_dir = clip / "data", clip / "splits", clip / "run"
+    run("-m", "monopp.data.folder", "--data-path", str(data),
+        "--out", str(splits / "clip/train_files.txt"),
+        "--val-out", str(splits / "clip/val_files.txt"), "--val-fraction", "0.2")  # fmt: skip
+    assert len((splits / "clip/train_files.txt").read_text().splitlines()) == 5
+    run("-m", "monopp.train", "--config", "configs/clip_cpu.yaml",
+        f"data.data_path={data}", f"data.splits_dir={splits}", "--run-dir", str(run_dir),
+        "schedule.warmup.epochs=1", "schedule.homography.epochs=1", "schedule.distill.epochs=1",
+        "data.num_workers=0", "data.height=64", "data.width=128")  # fmt: skip
+    road = json.loads((run_dir / "road_normal.json").read_text())
+    assert set(road) >= {"epoch", "pitch_deg", "roll_deg"} and road["epoch"] == 2
+    selection = json.loads((run_dir / "selection.json").read_text())
+    assert selection["uses_ground_truth"] is False
+    out = run("scripts/clip_check.py", "--checkpoint", str(run_dir / "checkpoints/last.pt"),
+              "--frames", str(data / "frames"), "--camera", str(data / "camera.yaml"),
+              "--json", str(clip / "check.json"))  # fmt: skip
+    assert "front road depth / plane depth" in out
+    check = json.loads((clip / "check.json").read_text())
+    assert len(check["speed"]) == FRAMES - 1 and all(np.isfinite(check["road_ratio"]))
+    run("-m", "monopp.evaluate", "--pose", "--checkpoint", str(run_dir / "checkpoints/last.pt"),
+        "--data-path", str(clip / "odo"), "--sequence", "02", "--quiet",
+        "--output", str(clip / "pose"))  # fmt: skip
+    metrics = json.loads((clip / "pose" / "pose_metrics.json").read_text())
+    assert metrics["num_frames"] == FRAMES and np.isfinite(metrics["trajectory"]["scale"])

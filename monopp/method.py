@@ -366,9 +366,10 @@ class MonoPP(nn.Module):
         # turning clip: from a zero pose L_homo prefers no rotation; README "Real video")
         road_copy = cfg_l.homo_pose_grad == "translation"
         with self._networks():
+            args = {o: (batch.target_aug, batch.sources_aug[o], o) for o in offsets}
             both = {
-                o: self.pose_net(batch.target_aug, batch.sources_aug[o], o, road_copy)
-                for o in offsets
+                o: self.pose_net(*a, road_copy=True) if road_copy else self.pose_net(*a)
+                for o, a in args.items()
             }
         poses = {o: (p[0] if road_copy else p).float() for o, p in both.items()}
         road_poses = {o: p[1].float() for o, p in both.items()} if road_copy else poses

@@ -11,11 +11,13 @@ from monopp.geometry import (
     Intrinsics,
     backproject,
     gamma_to_depth,
+    inverse_3x3,
     project,
     residual_flow_to_signed_flow,
     signed_flow_to_gamma,
     transform_points,
 )
+from monopp.geometry.precision import apply_matrix
 from monopp.geometry.warp import EDGE_TOLERANCE
 
 __all__ = ["automask", "certainty_mask", "parallax_certainty", "static_mask"]
@@ -140,7 +142,7 @@ def certainty_mask(
     X = transform_points(T_src_tgt, backproject(depth, Intrinsics(K, height_px, width).inverse))
     q, z = project(X, K)
     q_h = torch.cat([q, torch.ones_like(q[:, :1])], dim=1)
-    back = torch.einsum("brc,bchw->brhw", torch.linalg.inv(H_src_tgt), q_h)
+    back = apply_matrix(inverse_3x3(H_src_tgt), q_h)  # float32, closed form, no TF32
     w = back[:, 2:3]
     front = w > 1e-9
     p_w = back[:, :2] / torch.where(front, w, torch.ones_like(w))

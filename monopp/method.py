@@ -203,8 +203,9 @@ class MonoPP(nn.Module):
         source camera centres (:func:`monopp.geometry.source_camera_centre`), each signed by
         its offset so that all point forwards; scale-free, and it uses only the direction of
         the pose, which L_mono learns without the road. A batch moving less than
-        ``loss.min_translation`` a pair, or whose direction is more than 20 deg off the
-        optical axis (a pose net still finding its bearings), is not used. The estimate is
+        ``loss.min_translation`` a pair, or whose direction is more than 10 deg off the
+        optical axis (a pose net still finding its bearings: with 20 deg, a KITTI clip's
+        early poses set the pitch to +18.6 deg), is not used. The estimate is
         a running mean (``rate`` per batch), a buffer: checkpointed, and broadcast from rank
         0 under DDP.
         """
@@ -216,7 +217,7 @@ class MonoPP(nn.Module):
         length = float(total.norm())
         if length / count < self.cfg.loss.min_translation:
             return
-        if math.degrees(math.acos(max(-1.0, min(1.0, float(total[2]) / length)))) > 20.0:
+        if math.degrees(math.acos(max(-1.0, min(1.0, float(total[2]) / length)))) > 10.0:
             return
         pitch = torch.atan2(-total[1], total[2]).reshape(1).to(self.road_pitch)
         if torch.isnan(self.road_pitch).item():

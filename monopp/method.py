@@ -300,7 +300,11 @@ class MonoPP(nn.Module):
 
     # ------------------------------------------------------------------- training step
     def forward(
-        self, batch: Batch, stage: StageConfig, teacher_depth: bool = False
+        self,
+        batch: Batch,
+        stage: StageConfig,
+        teacher_depth: bool = False,
+        homo_on_prior: bool = False,
     ) -> StepOutput:
         """One training step's forward pass and loss (see the module docstring).
 
@@ -308,6 +312,9 @@ class MonoPP(nn.Module):
         the depth M_static and L_consist read (D_pp of the best-fitting pair, 0 = none) as
         ``maps["teacher_depth"]``; the loss and its terms are unchanged (validation uses it
         to measure the teacher).
+
+        ``homo_on_prior``: L_homo on the whole trapezoid prior instead of M_flat (the
+        model-selection value: the same pixels in every epoch, never an empty mask).
 
         Mixed precision: the networks run under the caller's autocast (fp16/bf16) and their
         outputs are cast to float32; the planar-parallax geometry, the warps and the losses
@@ -318,7 +325,7 @@ class MonoPP(nn.Module):
         self.__dict__["_network_autocast"] = _NetworkAutocast.ambient(device_type)
         try:
             with torch.autocast(device_type, enabled=False):
-                return self._step(batch, stage, teacher_depth)
+                return self._step(batch, stage, teacher_depth, homo_on_prior)
         finally:
             self.__dict__.pop("_network_autocast", None)
 
@@ -327,7 +334,13 @@ class MonoPP(nn.Module):
         amp = self.__dict__.get("_network_autocast")
         return amp.context() if amp is not None else contextlib.nullcontext()
 
-    def _step(self, batch: Batch, stage: StageConfig, teacher_depth: bool = False) -> StepOutput:  # noqa: C901 - the step reads top to bottom
+    def _step(  # noqa: C901 - the step reads top to bottom
+        self,
+        batch: Batch,
+        stage: StageConfig,
+        teacher_depth: bool = False,
+        homo_on_prior: bool = False,
+    ) -> StepOutput:
         """:meth:`forward` with autocast off (networks excepted)."""
         cfg_m, cfg_l = self.cfg.model, self.cfg.loss
         if self.road_angles is not None:  # every use of the normal below sees the learned one
@@ -454,7 +467,7 @@ class MonoPP(nn.Module):
                     max_gamma=cfg_l.flat.max_gamma,
                     trapezoid=cfg_l.flat.trapezoid,
                     rescale_to_height=cfg_l.flat.rescale_to_height,
-                    prior_fallback=cfg_l.flat.prior_fallback,
+                    prior_fallback=1.0 if homo_on_prior else cfg_l.flat.prior_fallback,
                 )
                 flats.append(flat)
                 if s == 0:

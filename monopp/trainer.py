@@ -101,8 +101,10 @@ difference changes what is trained, and resuming refuses it."""
 
 SELECTION_STAGE = StageConfig(train_teacher=False, mono=1.0, homo=1.0)
 """The stage validation runs the model with, in every epoch: L_mono without M_static plus
-L_homo, so the self-supervised selection value means the same thing before and after the
-teacher freeze (stage 1's own weights would leave L_homo out, stage 3's would mask L_mono)."""
+L_homo on the whole trapezoid prior (``loss.flat.trapezoid``), so the self-supervised
+selection value means the same thing in every epoch: stage 1's own weights would leave L_homo
+out, stage 3's would mask L_mono, and M_flat from the student's depth changes its pixels from
+epoch to epoch (and is empty while the student has no road: L_homo 0, a spurious best)."""
 
 
 class TrainingError(RuntimeError):
@@ -534,7 +536,7 @@ class Trainer:
             teacher = None
             if batch.sources:
                 measure = self.model.has_teacher and batch.depth_gt is not None
-                out = self.model(batch, SELECTION_STAGE, teacher_depth=measure)
+                out = self.model(batch, SELECTION_STAGE, teacher_depth=measure, homo_on_prior=True)
                 for name in ("mono", "homo"):
                     sums[index[name]] += (float(out.terms[name]) * n, n)
                 depth, teacher = out.depth, out.maps.get("teacher_depth")

@@ -10,6 +10,7 @@ import torch.multiprocessing as mp
 from ddp_helpers import free_port, join
 from synthetic_samples import SceneSamples
 
+from monopp.batch import collate
 from monopp.config import load_config
 from monopp.trainer import SELECTION_STAGE, VALIDATION_KEYS, Trainer
 from monopp.utils.checkpoint import load_checkpoint
@@ -224,3 +225,14 @@ def test_validation_measures_the_teacher_where_there_is_ground_truth(data):
     assert result["teacher/student_abs_rel"] > 0
     no_teacher = Trainer(config("model.teacher=false"), train, val).validate()
     assert not any(k.startswith("teacher/") for k in no_teacher)
+
+
+def test_the_selection_l_homo_never_reads_an_empty_flat_mask(data):
+    """An untrained student's depth has no road: M_flat is empty and L_homo would read 0."""
+    train, val = data
+    trainer = Trainer(config("loss.flat.prior_fallback=0"), train, val)
+    batch = collate([val[0], val[1]])
+    with torch.no_grad():
+        on_flat = trainer.model(batch, SELECTION_STAGE).terms["homo"]
+    assert float(on_flat) == 0.0  # what a selection on M_flat would have called perfect
+    assert trainer.validate()["homo"] > 0.01

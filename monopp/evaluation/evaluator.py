@@ -764,8 +764,24 @@ def build_eval_dataset(
         gt_dir = Path(gt) if gt is not None else None
         if gt_dir is not None and not gt_dir.is_dir():
             raise DataError(f"--gt {gt_dir} is not a folder of {{i:03d}}_depth.npy maps")
+        # data.cityscapes_camera of the checkpoint's run: "config" uses its camera for every
+        # image (the depth metrics do not read it; the camera-height row does)
+        camera = {}
+        if data_cfg is not None and data_cfg.cityscapes_camera == "config":
+            camera = {
+                "camera_source": "config",
+                "camera_height": data_cfg.camera_height,
+                "camera_pitch_deg": data_cfg.camera_pitch_deg,
+                "camera_roll_deg": data_cfg.camera_roll_deg,
+            }
         dataset = CityscapesEvalDataset(
-            data_path, split_file, height=height, width=width, gt_dir=gt_dir, load_depth=True
+            data_path,
+            split_file,
+            height=height,
+            width=width,
+            gt_dir=gt_dir,
+            load_depth=True,
+            **camera,
         )
 
         def from_npy(index: int, sample: Any) -> np.ndarray:

@@ -21,9 +21,9 @@ model:
 # "Training", "The KITTI recipe's start"): the warm-up without L_homo left the from-scratch
 # pose sideways, L_homo then shrank it under the 0.1 m teacher gate and the scale was lost
 # (test ratio GT/pred 4.2 with prior_fallback 0, where M_flat stayed empty and L_homo read 0
-# for three epochs; 14 with the trapezoid prior, the teacher gated off from epoch 2). With L_homo from the
-# first step on the trapezoid prior and the translation in metres per unit (the demo) it was
-# metric (0.97). With ImageNet weights and 80k steps the paper's start may well work; these
+# for three epochs; 14 with the trapezoid prior, the teacher gated off from epoch 2). With
+# L_homo from the first step on the trapezoid prior and the translation in metres per unit
+# (the demo) it was metric (0.97). With ImageNet weights and 80k steps the paper's start may well work; these
 # settings are the ones measured to.
   pose_translation_scale: 1.0  # metres per unit (Monodepth2's 0.01 reached metres ~100x slower)
 

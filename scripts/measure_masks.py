@@ -93,26 +93,6 @@ class Scene:
     moving: Tensor  # [1,1,H,W] bool: the other moving cars
 
 
-def _observed_source_pixels(scene, tgt: int, src: int) -> tuple[np.ndarray, np.ndarray]:
-    """Where every target pixel's surface point is in the source image, motion included."""
-    h, w = scene.depths.shape[1:]
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(scene.K).T
-    points = scene.depths[tgt][..., None] * rays
-    pose_t, pose_s = scene.poses[tgt], scene.poses[src]
-    world = points @ pose_t[:3, :3].T + pose_t[:3, 3]
-    instances = scene.instances[tgt]
-    for b in range(scene.box_centres.shape[1]):
-        on_box = instances == 5 + b
-        if on_box.any():  # boxes keep their yaw: a moving car only translates
-            world[on_box] += scene.box_centres[src, b] - scene.box_centres[tgt, b]
-    in_source = (world - pose_s[:3, 3]) @ pose_s[:3, :3]
-    z = in_source[..., 2]
-    front = z > 1e-6
-    q = (in_source @ scene.K.T)[..., :2] / np.where(front, z, 1.0)[..., None]
-    return q, front
-
-
 def load_scene(seed: int, width: int, height: int, moving_objects: int) -> Scene:
     """Render the lead-car scene of ``seed`` and its exact truth."""
     s = make_scene(width, height, 3, seed=seed, lead_car=True, moving_objects=moving_objects)
@@ -130,7 +110,7 @@ def load_scene(seed: int, width: int, height: int, moving_objects: int) -> Scene
     lead = torch.as_tensor(np.isin(s.instances[1], s.lead_car_instances))[None, None]
     observed, seen = {}, {}
     for o in (-1, 1):
-        q, front = _observed_source_pixels(s, 1, 1 + o)
+        q, front = s.observed_source_pixels(1, 1 + o)
         observed[o] = t(np.moveaxis(q, -1, 0))[None]
         seen[o] = torch.as_tensor(front)[None, None]
     return Scene(
@@ -409,7 +389,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> int:
     """Render the scenes, measure, print the tables. Returns the exit status."""
     args = parse_args(argv)
-    torch.set_grad_enabled(False)
+    with torch.no_grad():  # scoped: a caller in the same process keeps its autograd
+        return _measure(args)
+
+
+def _measure(args: argparse.Namespace) -> int:
     model, loss = ModelConfig(), LossConfig()
     seeds = list(dict.fromkeys(args.seeds))
     from tqdm import tqdm

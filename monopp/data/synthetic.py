@@ -361,6 +361,33 @@ class SyntheticScene:
         """
         return _relative_pose(self.poses[src], self.poses[tgt])
 
+    def observed_source_pixels(self, tgt: int, src: int) -> tuple[np.ndarray, np.ndarray]:
+        """Where each target pixel's surface point is in the source image, motion included.
+
+        Static points follow the camera; points on a moving car follow the car too (cars only
+        translate between frames; checked). The exact correspondence a perfect flow would give.
+
+        Returns:
+            q [H, W, 2] source pixel (u, v), float64, and front [H, W] bool (in front of the
+            source camera; q is meaningless elsewhere, e.g. on the sky).
+        """
+        if not np.allclose(self.box_yaws[tgt], self.box_yaws[src]):
+            raise ValueError("observed_source_pixels: a car turned between the two frames")
+        h, w = self.depths.shape[1:]
+        v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+        rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(self.K).T
+        pose_t, pose_s = self.poses[tgt], self.poses[src]
+        world = (self.depths[tgt][..., None] * rays) @ pose_t[:3, :3].T + pose_t[:3, 3]
+        for b in range(self.box_centres.shape[1]):
+            on_box = self.instances[tgt] == 5 + b
+            if on_box.any():
+                world[on_box] += self.box_centres[src, b] - self.box_centres[tgt, b]
+        in_source = (world - pose_s[:3, 3]) @ pose_s[:3, :3]
+        z = in_source[..., 2]
+        front = z > 1e-6
+        q = (in_source @ self.K.T)[..., :2] / np.where(front, z, 1.0)[..., None]
+        return q, front
+
     def source_centre(self, src: int, tgt: int) -> np.ndarray:
         """T_st: the source camera centre in the target frame (GEOMETRY.md), shape (3,)."""
         pose_s, pose_t = self.poses[src], self.poses[tgt]

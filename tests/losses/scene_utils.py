@@ -27,23 +27,9 @@ class Triplet:
 
 
 def _observed_source_pixels(scene, tgt: int, src: int) -> np.ndarray:
-    """Source pixel of every target pixel, following moving boxes (exact, incl. dynamics)."""
-    h, w = scene.depths.shape[1:]
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(scene.K).T
-    X_cam = scene.depths[tgt][..., None] * rays
-    pose_t, pose_s = scene.poses[tgt], scene.poses[src]
-    X_w = X_cam @ pose_t[:3, :3].T + pose_t[:3, 3]
-    inst = scene.instances[tgt]
-    for b in range(scene.box_centres.shape[1]):
-        sel = inst == 5 + b
-        if not sel.any():
-            continue
-        X_w[sel] += scene.box_centres[src, b] - scene.box_centres[tgt, b]  # boxes translate only
-    X_s = (X_w - pose_s[:3, 3]) @ pose_s[:3, :3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        q = (X_s @ scene.K.T)[..., :2] / X_s[..., 2:3]
-    return np.nan_to_num(q, nan=-1e3, posinf=-1e3, neginf=-1e3)
+    """Source pixel of every target pixel (exact, moving cars included); -1e3 off the source."""
+    q, front = scene.observed_source_pixels(tgt, src)
+    return np.where(front[..., None], q, -1e3)
 
 
 def make_triplet(width=192, height=64, seed=3, moving_objects=3, lead_car=True, **kw) -> Triplet:

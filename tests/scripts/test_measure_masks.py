@@ -28,6 +28,9 @@ def test_tables_show_the_parallax_test_removing_the_epipole(script, capsys):
     argv = ["--seeds", "0", "--width", "320", "--height", "96", "--sweep-noise", "0.5",
             "--sweep-cert", "0", "0.5", "--quiet"]  # fmt: skip
     assert script.main(argv) == 0
+    import torch
+
+    assert torch.is_grad_enabled()  # main once switched autograd off for the whole process
     text = capsys.readouterr().out
     for title in ("## 1. M_cert", "## 2. M_cert over flow noise", "## 3. M_auto for L_pp"):
         assert title in text
@@ -53,3 +56,4 @@ def test_bad_arguments_exit_2_naming_the_option(script, capsys, argv, message):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert message in err and "measure_masks: error:" in err
+

@@ -1,6 +1,7 @@
 """The README's real-video commands on 8 real KITTI odometry frames (skips without ../shared)."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -9,7 +10,9 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-CLIP = ROOT.parent / "shared/data/kitti_odometry_clips/VisualOdometry/KITTI_sequence_2"
+# ../shared beside the checkout, or MONOPP_SHARED (as tests/conftest.py)
+SHARED = Path(os.environ.get("MONOPP_SHARED", ROOT.parent / "shared"))
+CLIP = SHARED / "data/kitti_odometry_clips/VisualOdometry/KITTI_sequence_2"
 FRAMES = 8
 
 pytestmark = pytest.mark.skipif(

@@ -1,22 +1,14 @@
 """scripts/measure_masks.py: the three tables on a small lead-car scene, and bad arguments."""
 
-import importlib.util
-import sys
-from pathlib import Path
 
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "measure_masks.py"
+from script_modules import script_module
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("measure_masks", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    yield module
-    sys.modules.pop(spec.name, None)
+    with script_module("measure_masks") as module:
+        yield module
 
 
 def _row(text: str, start: str) -> list[str]:

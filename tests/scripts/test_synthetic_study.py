@@ -1,17 +1,15 @@
 """scripts/synthetic_study.py: the epoch budget, the probe, the table, skipping and resuming."""
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
+from script_modules import script_module
 
 from monopp.config import load_config
 from monopp.evaluation.report import ABLATION_COLUMNS
 
 REPO = Path(__file__).resolve().parents[2]
-SCRIPT = REPO / "scripts" / "synthetic_study.py"
 DEMO = REPO / "configs" / "synthetic_demo.yaml"
 TINY = REPO / "configs" / "synthetic_tiny.yaml"
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
@@ -19,12 +17,8 @@ METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 
 @pytest.fixture(scope="module")
 def study():
-    spec = importlib.util.spec_from_file_location("synthetic_study", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    yield module
-    sys.modules.pop(spec.name, None)
+    with script_module("synthetic_study") as module:
+        yield module
 
 
 def _tiny_data(tmp_path):

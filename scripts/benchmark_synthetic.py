@@ -18,7 +18,10 @@ import time  # noqa: E402
 
 import cv2  # noqa: E402
 
-from monopp.data import synthetic  # noqa: E402
+from monopp.data.synthetic.lidar import LIDAR_AZIMUTH_STEPS, _lidar_scan  # noqa: E402
+from monopp.data.synthetic.render import _render  # noqa: E402
+from monopp.data.synthetic.rig import KITTI_INTRINSICS, _intrinsics  # noqa: E402
+from monopp.data.synthetic.world import _build_world, _Params  # noqa: E402
 
 
 def _median_ms(fn, repeats: int) -> float:
@@ -37,23 +40,23 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=10)
     args = parser.parse_args()
     cv2.setNumThreads(1)
-    params = synthetic._Params(num_frames=args.frames, moving_objects=4, lead_car=True)
+    params = _Params(num_frames=args.frames, moving_objects=4, lead_car=True)
     start = time.perf_counter()
-    world = synthetic._build_world([0, 0], params)
+    world = _build_world([0, 0], params)
     build_ms = 1000.0 * (time.perf_counter() - start)
-    K = synthetic._intrinsics(args.width, args.height, synthetic.KITTI_INTRINSICS)
-    synthetic._render(world, 0, K, args.width, args.height, 1)  # warm-up
+    K = _intrinsics(args.width, args.height, KITTI_INTRINSICS)
+    _render(world, 0, K, args.width, args.height, 1)  # warm-up
     size = f"{args.width}x{args.height}"
     print(f"world build: {build_ms:.1f} ms ({world.num_boxes} boxes)")
     for ss in (1, 2):
         ms = _median_ms(
-            lambda k, ss=ss: synthetic._render(world, k, K, args.width, args.height, ss),
+            lambda k, ss=ss: _render(world, k, K, args.width, args.height, ss),
             args.frames,
         )
         print(f"render {size}, supersample {ss}: {ms:.1f} ms/frame (1 thread)")
-    ms = _median_ms(lambda k: synthetic._lidar_scan(world, k, K, args.width, args.height),
+    ms = _median_ms(lambda k: _lidar_scan(world, k, K, args.width, args.height),
                     args.frames)
-    print(f"lidar scan (64 x {synthetic.LIDAR_AZIMUTH_STEPS} rays): {ms:.1f} ms/frame")
+    print(f"lidar scan (64 x {LIDAR_AZIMUTH_STEPS} rays): {ms:.1f} ms/frame")
 
 
 if __name__ == "__main__":

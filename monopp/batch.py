@@ -5,10 +5,11 @@ One :class:`Sample` is one target frame with its source frames, as a dataset ret
 dimension everywhere). Field names, shapes and units are the contract; loaders for KITTI,
 Cityscapes, the synthetic world and a user's own video all fill it the same way.
 
-Images are float in [0, 1], RGB, at the training size. ``target`` / ``sources`` are what the
-losses compare; ``target_aug`` / ``sources_aug`` are the colour-jittered copies the networks
-see (equal to the plain ones when jitter is off). Geometry (K, normal) always describes the
-images as delivered, after resizing and flipping.
+Images are float in [0, 1], RGB, at the training size (or uint8 0-255 where a training loader
+sends 8-bit frames as they are: :meth:`Batch.images_as_float` turns them into floats).
+``target`` / ``sources`` are what the losses compare; ``target_aug`` / ``sources_aug`` are the
+colour-jittered copies the networks see (equal to the plain ones when jitter is off). Geometry
+(K, normal) always describes the images as delivered, after resizing and flipping.
 """
 
 from __future__ import annotations
@@ -21,7 +22,10 @@ from torch import Tensor
 
 from monopp.geometry import Intrinsics
 
-__all__ = ["Sample", "Batch", "collate"]
+__all__ = ["Sample", "Batch", "collate", "IMAGE_FIELDS"]
+
+IMAGE_FIELDS = ("target", "sources", "target_aug", "sources_aug")
+"""The fields that hold images (a tensor or an {offset: tensor} dict each)."""
 
 
 @dataclass
@@ -115,6 +119,24 @@ class Batch:
             return x
 
         return Batch(**{f.name: move(getattr(self, f.name)) for f in fields(self)})
+
+    def _map_images(self, fn) -> Batch:
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        for name in IMAGE_FIELDS:
+            x = values[name]
+            values[name] = {k: fn(v) for k, v in x.items()} if isinstance(x, dict) else fn(x)
+        return Batch(**values)
+
+    def images_as_float(self) -> Batch:
+        """Images as float32 in [0, 1] (on their device); float images are kept as they are.
+
+        The training loaders deliver 8-bit frames as uint8 (exact, a quarter of the bytes
+        through the workers' shared memory, pinned memory and the host-to-device copy:
+        :class:`monopp.data.loader.EightBitImages`); the step calls this after the copy.
+        """
+        if self.target.dtype != torch.uint8:
+            return self
+        return self._map_images(lambda t: t.to(torch.float32).div_(255.0))
 
     def pin_memory(self) -> Batch:
         """Pinned-memory copy, called by DataLoader(pin_memory=True)."""

@@ -209,6 +209,7 @@ def _loader_section(s: Settings, train: dict[str, Any] | None, quiet: bool) -> d
             s.loader_batches,
             s.height,
             s.width,
+            uint8_images=True,  # as the trainer sends them
         )
     out["source"] = source
     if train:

@@ -336,6 +336,10 @@ class TrainConfig:
         val_every_epochs: Validation interval in epochs (0 = never).
         precision: Autocast precision: fp32 (off), bf16 (CPU or CUDA) or fp16 (CUDA only,
             with a gradient scaler).
+        memory_format: Memory layout of the networks' weights and activations: "auto"
+            (channels_last on CUDA under bf16/fp16, where tensor-core convolutions want it;
+            contiguous otherwise), "contiguous" or "channels_last". The geometry and losses
+            do not depend on it (they read any layout).
         sync_batchnorm: Convert BatchNorm layers to SyncBatchNorm under multi-GPU training.
         ddp_timeout_s: Seconds a distributed collective may wait before the run fails.
         max_nonfinite_steps: Abort after this many consecutive steps with a non-finite loss
@@ -356,6 +360,7 @@ class TrainConfig:
     max_steps: int = 0
     val_every_epochs: int = 1
     precision: Literal["fp32", "bf16", "fp16"] = "fp32"
+    memory_format: Literal["auto", "contiguous", "channels_last"] = "auto"
     sync_batchnorm: bool = False
     ddp_timeout_s: int = 600
     max_nonfinite_steps: int = 10

@@ -36,6 +36,7 @@ from monopp.config import (
     config_to_dict,
     dump_yaml,
 )
+from monopp.data.loader import EightBitImages
 from monopp.evaluation.metrics import METRIC_NAMES, compute_depth_metrics
 from monopp.method import TERM_NAMES, MonoPP
 from monopp.schedule import stage_at
@@ -238,6 +239,8 @@ class Trainer:
             self.device = torch.device("cuda", self.dist.local_rank)
         seed_everything(cfg.train.seed)
         self.model = MonoPP(cfg).to(self.device)
+        if self.channels_last:
+            self.model = self.model.to(memory_format=torch.channels_last)
         if self.dist.enabled and cfg.train.sync_batchnorm and self.device.type == "cuda":
             self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
         self.train_set, self.val_set = train_set, val_set
@@ -327,6 +330,14 @@ class Trainer:
             self._print(f"epoch {epoch}: entering stage '{name}'")
         self.ddp = self._wrap()  # which parameters the stage uses may have changed
 
+    @property
+    def channels_last(self) -> bool:
+        """Whether the networks run in channels-last memory (``train.memory_format``)."""
+        fmt = self.cfg.train.memory_format
+        if fmt == "auto":
+            return self.device.type == "cuda" and self.cfg.train.precision != "fp32"
+        return fmt == "channels_last"
+
     # ------------------------------------------------------------------ one step
     def _autocast(self):
         precision = self.cfg.train.precision
@@ -345,7 +356,7 @@ class Trainer:
         (fp32/bf16; with fp16 the gradient scaler decides).
         """
         _, stage = stage_at(self.cfg.schedule, self.epoch)
-        batch = batch.to(self.device, non_blocking=True)
+        batch = batch.to(self.device, non_blocking=True).images_as_float()
         self.model.train()
         self.optimizer.zero_grad(set_to_none=True)
         with self._autocast():
@@ -406,7 +417,8 @@ class Trainer:
     def _loader(self, dataset: Dataset, sampler: Sampler) -> DataLoader:
         workers = self.cfg.data.num_workers
         return DataLoader(
-            SeededItems(dataset, self.cfg.train.seed),
+            # 8-bit frames travel as uint8 (exact, a quarter of the bytes; EightBitImages)
+            SeededItems(EightBitImages(dataset), self.cfg.train.seed),
             batch_size=self.cfg.optim.batch_size,
             sampler=sampler,
             num_workers=workers,

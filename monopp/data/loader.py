@@ -25,6 +25,7 @@ from torch.utils.data import DataLoader, Dataset
 from monopp.batch import collate
 from monopp.config import DataConfig
 from monopp.data.splits import split_path
+from monopp.data.transforms import image_dtype
 
 __all__ = ["build_dataset", "build_loader", "dataset_kind"]
 
@@ -138,6 +139,28 @@ def build_dataset(
     raise ValueError(f"unknown dataset {cfg.dataset!r}")
 
 
+class EightBitImages(Dataset):
+    """A dataset whose items carry their 8-bit frames as uint8 tensors (0-255).
+
+    Frames decoded from 8-bit files are exact in uint8, a quarter of the float32 bytes
+    through the workers' shared memory, the pinned-memory copy and the host-to-device copy,
+    and the worker skips the float conversion; :meth:`monopp.batch.Batch.images_as_float`
+    restores the very same floats on the device. Datasets that make images another way (the
+    in-memory synthetic scenes) keep delivering floats. Items are read inside
+    :func:`monopp.data.transforms.image_dtype`; keys pass through unchanged.
+    """
+
+    def __init__(self, dataset: Dataset):
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, key):
+        with image_dtype(torch.uint8):
+            return self.dataset[key]
+
+
 def build_loader(
     cfg: DataConfig,
     split: str | Path | None = None,
@@ -149,6 +172,7 @@ def build_loader(
     seed: int = 0,
     pin_memory: bool | None = None,
     dataset: Dataset | None = None,
+    uint8_images: bool = False,
 ) -> DataLoader:
     """A DataLoader of :class:`monopp.batch.Batch` for a config.
 
@@ -164,6 +188,9 @@ def build_loader(
         seed: Seed of the shuffling order.
         pin_memory: Pinned host memory (default: when CUDA is available).
         dataset: Use this dataset instead of building one.
+        uint8_images: Deliver 8-bit frames as uint8 (:class:`EightBitImages`); call
+            :meth:`Batch.images_as_float` after the copy to the device. The trainer's
+            loaders do this.
 
     Returns:
         The loader; its batches are :class:`monopp.batch.Batch` objects.
@@ -173,7 +200,7 @@ def build_loader(
     generator = torch.Generator()
     generator.manual_seed(seed)
     return DataLoader(
-        dataset,
+        EightBitImages(dataset) if uint8_images else dataset,
         batch_size=batch_size,
         shuffle=mode == "train" if shuffle is None else shuffle,
         drop_last=mode == "train" if drop_last is None else drop_last,

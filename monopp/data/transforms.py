@@ -17,7 +17,9 @@ diag(-1, 1, 1, 1), depth maps and masks are mirrored.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +40,7 @@ __all__ = [
     "make_sample",
     "resize",
     "to_tensor",
+    "image_dtype",
 ]
 
 MIRROR = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0], dtype=torch.float64))
@@ -172,13 +175,37 @@ def hflip(img: Image.Image) -> Image.Image:
     return img.transpose(Image.Transpose.FLIP_LEFT_RIGHT)
 
 
+_IMAGE_DTYPE: ContextVar[torch.dtype] = ContextVar("monopp_image_dtype", default=torch.float32)
+
+
+@contextmanager
+def image_dtype(dtype: torch.dtype) -> Iterator[None]:
+    """Inside the block, :func:`to_tensor` gives ``dtype`` images: float32 or uint8 (0-255).
+
+    The training loaders read items inside ``image_dtype(torch.uint8)``
+    (:class:`monopp.data.loader.EightBitImages`) and turn them into floats on the device.
+    """
+    if dtype not in (torch.float32, torch.uint8):
+        raise ValueError(f"image dtype must be torch.float32 or torch.uint8, not {dtype}")
+    token = _IMAGE_DTYPE.set(dtype)
+    try:
+        yield
+    finally:
+        _IMAGE_DTYPE.reset(token)
+
+
 def to_tensor(img: Image.Image) -> Tensor:
-    """An 8-bit RGB PIL image as a [3,H,W] float32 tensor in [0, 1]."""
+    """An 8-bit RGB PIL image as a [3,H,W] tensor.
+
+    Float32 in [0, 1]; uint8 (0-255, the same values) inside :func:`image_dtype`.
+    """
     array = np.asarray(img, dtype=np.uint8)
     if array.ndim == 2:
         array = np.repeat(array[..., None], 3, axis=-1)
-    chw = np.ascontiguousarray(array.transpose(2, 0, 1))  # uint8 copy: cheap
-    return torch.from_numpy(chw).to(torch.float32).div_(255.0)
+    chw = torch.from_numpy(np.ascontiguousarray(array.transpose(2, 0, 1)))  # uint8 copy: cheap
+    if _IMAGE_DTYPE.get() == torch.uint8:
+        return chw
+    return chw.to(torch.float32).div_(255.0)
 
 
 def flip_pose(T: Tensor) -> Tensor:

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from monopp.batch import IMAGE_FIELDS
 from monopp.config import DataConfig
 from monopp.data.loader import build_loader
 
@@ -83,6 +84,15 @@ def synthetic_kitti(
     return split
 
 
+def _image_bytes(batch) -> int:
+    total = 0
+    for name in IMAGE_FIELDS:
+        x = getattr(batch, name)
+        for t in x.values() if isinstance(x, dict) else [x]:
+            total += t.numel() * t.element_size()
+    return total
+
+
 def loader_throughput(
     root: str | Path,
     split: str | Path,
@@ -92,8 +102,13 @@ def loader_throughput(
     height: int = 192,
     width: int = 640,
     image_ext: str = "png",
+    uint8_images: bool = False,
+    pin_memory: bool = False,
 ) -> dict[str, Any]:
     """Samples per second of the training loader over a KITTI raw folder.
+
+    With ``uint8_images`` the batches travel as uint8 (as the trainer sends them) and the
+    timing includes turning them back into float32 in the main process.
 
     Args:
         root: The KITTI raw root (``data.data_path``).
@@ -104,10 +119,14 @@ def loader_throughput(
         height: Training height.
         width: Training width.
         image_ext: "png" or "jpg".
+        uint8_images: Images as uint8 through the loader (:func:`monopp.batch.collate_uint8`).
+        pin_memory: Pin the batches (what a CUDA run does).
 
     Returns:
         {"samples_per_s", "images_per_s", "frames_per_sample", "workers", "batch_size",
-        "batches", "height", "width", "image_ext"}.
+        "batches", "height", "width", "image_ext", "uint8_images", "pin_memory",
+        "batch_bytes"} (``batch_bytes``: the image bytes of one batch as it crosses from the
+        workers).
 
     Raises:
         ValueError: The split holds fewer samples than one batch.
@@ -115,11 +134,19 @@ def loader_throughput(
     cfg = DataConfig(
         data_path=str(root), height=height, width=width, image_ext=image_ext, num_workers=workers
     )
-    loader = build_loader(cfg, Path(split), mode="train", batch_size=batch_size, drop_last=True)
+    loader = build_loader(
+        cfg,
+        Path(split),
+        mode="train",
+        batch_size=batch_size,
+        drop_last=True,
+        uint8_images=uint8_images,
+        pin_memory=pin_memory,
+    )
     if len(loader) == 0:
         raise ValueError("fewer samples than one batch")
     frames = 1 + len(cfg.source_frames)
-    iterator, seen, start = iter(loader), 0, None
+    iterator, seen, start, batch_bytes = iter(loader), 0, None, 0
     while seen < batches:
         try:
             batch = next(iterator)
@@ -128,7 +155,9 @@ def loader_throughput(
             continue
         if start is None:
             start = time.perf_counter()  # after the first batch: the workers are up
+            batch_bytes = _image_bytes(batch)
         else:
+            batch = batch.images_as_float()
             seen += 1
             if tuple(batch.target.shape[-2:]) != (height, width):
                 raise RuntimeError(f"loader gave {tuple(batch.target.shape)}, not {height}x{width}")
@@ -144,4 +173,7 @@ def loader_throughput(
         "height": height,
         "width": width,
         "image_ext": image_ext,
+        "uint8_images": uint8_images,
+        "pin_memory": pin_memory,
+        "batch_bytes": batch_bytes,
     }

@@ -1,0 +1,63 @@
+"""train.memory_format: channels-last networks train the same model as contiguous ones."""
+
+from pathlib import Path
+
+import pytest
+import torch
+from synthetic_samples import SceneSamples
+
+from monopp.batch import collate
+from monopp.config import ConfigError, load_config
+from monopp.trainer import Trainer
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def config(*overrides):
+    return load_config(
+        [str(REPO / "configs" / "synthetic_tiny.yaml")],
+        ["model.num_scales=1", "train.val_every_epochs=0", *overrides],
+    )
+
+
+def test_auto_is_contiguous_on_cpu_and_channels_last_is_honoured(tmp_path):
+    auto = Trainer(config(), SceneSamples(n=2), run_dir=tmp_path / "a")
+    assert not auto.channels_last
+    conv = auto.model.mono_encoder.stem[0].weight
+    assert conv.is_contiguous()
+    cl = Trainer(
+        config("train.memory_format=channels_last"), SceneSamples(n=2), run_dir=tmp_path / "b"
+    )
+    assert cl.channels_last
+    weight = cl.model.mono_encoder.stem[0].weight
+    assert weight.is_contiguous(memory_format=torch.channels_last) and not weight.is_contiguous()
+    with pytest.raises(ConfigError, match="train.memory_format"):
+        config("train.memory_format=nhwc")
+
+
+@pytest.mark.parametrize("stage_epoch", [0, 2])
+def test_a_channels_last_step_matches_the_contiguous_one(tmp_path, stage_epoch):
+    samples = SceneSamples(n=2)
+    batch = collate([samples[0], samples[1]])
+    runs, start = {}, None
+    for fmt in ("contiguous", "channels_last"):
+        trainer = Trainer(config(f"train.memory_format={fmt}"), samples, run_dir=tmp_path / fmt)
+        trainer.epoch = stage_epoch
+        if start is None:
+            start = {k: v.detach().clone() for k, v in trainer.model.state_dict().items()}
+        else:
+            trainer.model.load_state_dict(start)
+        result = trainer.train_step(batch)
+        runs[fmt] = (result, {k: v.detach().clone() for k, v in trainer.model.state_dict().items()})
+    (a, pa), (b, pb) = runs["contiguous"], runs["channels_last"]
+    assert not a.skipped and not b.skipped
+    assert b.loss == pytest.approx(a.loss, rel=1e-3)  # thresholded masks may flip a pixel
+    for name in a.terms:
+        assert b.terms[name] == pytest.approx(a.terms[name], rel=1e-3, abs=1e-6), name
+    # one Adam step from the same start: the same update up to float rounding (Adam's first
+    # step is ~lr x sign(gradient), so single near-zero gradients may flip: compare the whole)
+    keys = [k for k in pa if pa[k].is_floating_point()]
+    da = torch.cat([(pa[k] - start[k]).flatten() for k in keys])
+    db = torch.cat([(pb[k] - start[k]).flatten() for k in keys])
+    assert da.norm() > 0
+    assert torch.nn.functional.cosine_similarity(da, db, dim=0) > 0.999

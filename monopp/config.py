@@ -206,6 +206,8 @@ class LossConfig:
             appendix's reading). "student" measured better (docs/masks.md).
         consist_static_mask: Restrict L_consist to M_static pixels (False: every pixel with a
             teacher depth, the paper's "L_consist without M_static").
+        consist_form: How L_consist normalises the two depths: "mean" (each by its masked
+            mean, the paper) or "log_median" (log depths minus their masked medians).
         disp_smoothness: Weight of the edge-aware smoothness of the normalised disparity (>= 0).
         flow_smoothness: Weight of the edge-aware smoothness of the teacher's flow (>= 0).
         cert_eps_px: Reprojection agreement in pixels at 640 px width below which a teacher
@@ -230,6 +232,7 @@ class LossConfig:
     certainty_mask: bool = True
     pp_automask: Literal["student", "teacher"] = "student"
     consist_static_mask: bool = True
+    consist_form: Literal["mean", "log_median"] = "mean"
     disp_smoothness: float = 1e-3
     flow_smoothness: float = 1e-3
     cert_eps_px: float = 5.0
@@ -311,6 +314,9 @@ class OptimConfig:
             ``lr_gamma``; empty = constant.
         lr_gamma: Learning-rate factor at each milestone, in (0, 1].
         grad_clip: Largest gradient norm (0 = no clipping, else > 0).
+        keep_state_at_freeze: At the teacher freeze the optimiser is rebuilt over the
+            networks that still train; True carries their Adam moments over (False: they
+            start afresh, whose first steps are about ``learning_rate`` in every weight).
     """
 
     batch_size: int = 12
@@ -319,6 +325,7 @@ class OptimConfig:
     lr_milestones: tuple[int, ...] = ()
     lr_gamma: float = 0.1
     grad_clip: float = 0.0
+    keep_state_at_freeze: bool = False
 
 
 @dataclass(frozen=True)

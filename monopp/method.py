@@ -525,7 +525,9 @@ class MonoPP(nn.Module):
             )
         if static is not None and weights["consist"] > 0:
             consist_mask = static if cfg_l.consist_static_mask else depth_pp_best > 0
-            terms["consist"] = consistency_loss(depths[0], depth_pp_best.detach(), consist_mask)
+            terms["consist"] = consistency_loss(
+                depths[0], depth_pp_best.detach(), consist_mask, cfg_l.consist_form
+            )
 
         loss = sum(weights[name] * terms[name] for name in TERM_NAMES if weights[name] > 0)
         if not isinstance(loss, Tensor):

@@ -322,7 +322,13 @@ class Trainer:
         self.stage_name = name
         if not stage.train_teacher and self.model.has_teacher and not self.model.teacher_frozen:
             self.model.freeze_teacher()
+            old = self.optimizer
             self.optimizer = self._make_optimizer()  # over the networks that still train
+            if self.cfg.optim.keep_state_at_freeze:
+                for group in self.optimizer.param_groups:
+                    for p in group["params"]:
+                        if p in old.state:
+                            self.optimizer.state[p] = old.state[p]
             self._print(
                 f"epoch {epoch}: entering stage '{name}', teacher frozen, optimiser rebuilt"
             )

@@ -170,13 +170,32 @@ def homography_loss(
 
 
 @float32_geometry
-def consistency_loss(depth_mono: Tensor, depth_pp: Tensor, mask: Tensor) -> Tensor:
-    """L_consist: |D_mono / mean(D_mono) - D_pp / mean(D_pp)| on M_static pixels.
+def consistency_loss(
+    depth_mono: Tensor, depth_pp: Tensor, mask: Tensor, form: str = "mean"
+) -> Tensor:
+    """L_consist: the student's depth against the teacher's, each normalised, on ``mask``.
 
-    Each map is normalised by its own mean over the masked pixels of each image, so the term
-    transfers shape, not scale.
+    ``form`` "mean" (the paper): |D_mono / mean(D_mono) - D_pp / mean(D_pp)|, each map
+    normalised by its own mean over the masked pixels of each image. "log_median":
+    |(log D_mono - median log D_mono) - (log D_pp - median log D_pp)|, the per-image medians
+    over the masked pixels (detached). Both are invariant to a per-image scale of either map
+    (they transfer shape, not scale); the log-median form centres each map on its median,
+    which median scaling and the ratio GT/pred read, where the mean form centres it on its
+    mean, which the far pixels dominate.
     """
     mask = mask & (depth_mono > 0) & (depth_pp > 0)
+    if form == "log_median":
+        from monopp.geometry.normals import _masked_median
+
+        def centred(d: Tensor) -> Tensor:
+            log = torch.log(d.clamp(min=1e-6))
+            median = _masked_median(log.detach(), mask)
+            median = torch.nan_to_num(median, nan=0.0)  # empty mask: the term is 0 anyway
+            return log - median[:, None, None, None]
+
+        return masked_mean((centred(depth_mono) - centred(depth_pp)).abs(), mask)
+    if form != "mean":
+        raise ValueError(f"L_consist form must be 'mean' or 'log_median', not {form!r}")
     count = mask.sum(dim=(1, 2, 3), keepdim=True).clamp(min=1).to(depth_mono.dtype)
 
     def normalised(d: Tensor) -> Tensor:

@@ -141,9 +141,12 @@ class ModelConfig:
         road_normal: "given": the road normal comes from the data's pitch and roll.
             "learned": a (pitch, roll) correction of it is trained with the networks (L_homo
             fixes it). "motion": the pitch is the one that puts the pose net's direction of
-            travel in the road plane (a running estimate; the roll stays the data's). For a
-            camera whose pitch is unknown; logged per epoch and written to the run folder
-            (road_normal.json).
+            travel in the road plane (a running estimate; the roll stays the data's). "depth":
+            pitch and roll from the plane the student's predicted depth puts under the
+            trapezoid prior (RANSAC, scale-free, so independent of the pose's length; a
+            running estimate once the fitted plane is within 10 deg of the data's normal).
+            For a camera whose pitch is unknown; logged per epoch and written to the run
+            folder (road_normal.json).
         frozen_teacher_precision: "fp32" or "bf16": precision of the frozen teacher's network
             pass in stage 3 (no gradients; its outputs only feed M_static and L_consist).
             "bf16" runs it under bfloat16 autocast (CPUs with AMX/AVX512-BF16, CUDA).
@@ -162,7 +165,7 @@ class ModelConfig:
     initial_depth: float = 0.0
     pose_translation_scale: float = 0.01
     pose_rotation_scale: float = 0.01
-    road_normal: Literal["given", "learned", "motion"] = "given"
+    road_normal: Literal["given", "learned", "motion", "depth"] = "given"
     frozen_teacher_precision: Literal["fp32", "bf16"] = "fp32"
 
 

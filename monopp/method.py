@@ -42,6 +42,7 @@ from monopp.geometry import (
     warp_with_depth,
     warp_with_homography,
 )
+from monopp.geometry.normals import camera_height_ransac, trapezoid_mask
 from monopp.losses import (
     certainty_mask,
     consistency_loss,
@@ -172,6 +173,12 @@ class MonoPP(nn.Module):
             self.register_buffer("road_pitch", torch.full((1,), float("nan")))
         else:
             self.road_pitch = None
+        # model.road_normal "depth": the road normal of the plane in the student's depth (a
+        # running estimate in the unmirrored camera frame, NaN until the first accepted fit)
+        if m.road_normal == "depth":
+            self.register_buffer("road_plane_normal", torch.full((3,), float("nan")))
+        else:
+            self.road_plane_normal = None
 
     # ----------------------------------------------------------------- the road normal
     def road_normal_of(self, batch: Batch) -> Tensor:
@@ -191,7 +198,74 @@ class MonoPP(nn.Module):
             return road_normal(pitch + self.road_angles[0], roll + sign * self.road_angles[1])
         if self.road_pitch is not None and not torch.isnan(self.road_pitch).item():
             return road_normal(self.road_pitch.to(n.dtype).expand_as(pitch), roll)
+        if self._plane_normal_ready():
+            est = self.road_plane_normal.to(n.dtype).expand_as(n).clone()
+            mirrored = batch.flipped.to(n.device)
+            est[mirrored, 0] = -est[mirrored, 0]  # a mirrored sample sees the roll mirrored
+            return est
         return n
+
+    def _plane_normal_ready(self) -> bool:
+        return self.road_plane_normal is not None and not torch.isnan(
+            self.road_plane_normal
+        ).any().item()
+
+    @torch.no_grad()
+    def update_road_plane(
+        self,
+        depth: Tensor,
+        batch: Batch,
+        data_normal: Tensor,
+        rate: float = 0.05,
+        gate_deg: float = 10.0,
+    ) -> None:
+        """model.road_normal "depth": fold the road plane of one batch's depth into the normal.
+
+        The plane is fitted (:func:`monopp.geometry.normals.camera_height_ransac`, a seeded
+        RANSAC then least squares on its inliers) to the student's depth under the trapezoid
+        prior of each image. A plane's normal does not change when the depth is scaled, so
+        the estimate does not depend on the pose's metric length (which L_homo sets through
+        this very normal: the pitch and the length trade off in L_homo, not here). Fits more
+        than ``gate_deg`` from the data's normal ``data_normal`` [B,3] (an untrained
+        student's fronto-parallel depth, a facade) are not used; mirrored samples are
+        unmirrored first. The estimate is a running mean of unit normals (``rate`` per
+        batch), a buffer: checkpointed, and broadcast from rank 0 under DDP.
+        """
+        B, _, H, W = depth.shape
+        trapezoid = trapezoid_mask(H, W, tuple(self.cfg.loss.flat.trapezoid), depth.device)
+        generator = torch.Generator(device="cpu").manual_seed(0)
+        _, normals = camera_height_ransac(
+            depth.float().cpu(),
+            batch.intrinsics.K.float().cpu(),
+            trapezoid.cpu().expand(B, -1, -1, -1),
+            normal_prior=data_normal.float().cpu(),
+            inlier_threshold=0.01,  # of the median depth: 0.15 m at 15 m, a sidewalk's rise
+            generator=generator,
+        )
+        nominal = data_normal.float().cpu()
+        cosine = (normals * nominal).sum(-1)
+        keep = torch.isfinite(cosine) & (cosine > math.cos(math.radians(gate_deg)))
+        if not bool(keep.any()):
+            return
+        unmirrored = normals.clone()
+        flipped = batch.flipped.cpu()
+        unmirrored[flipped, 0] = -unmirrored[flipped, 0]
+        mean = unmirrored[keep].mean(0)
+        mean = (mean / mean.norm()).to(self.road_plane_normal)
+        if not self._plane_normal_ready():
+            self.road_plane_normal.copy_(mean)
+        else:
+            updated = self.road_plane_normal + rate * (mean - self.road_plane_normal)
+            self.road_plane_normal.copy_(updated / updated.norm())
+
+    def road_plane_deg(self) -> tuple[float, float] | None:
+        """(pitch, roll) in degrees of the depth-plane normal (None: no estimate yet)."""
+        if not self._plane_normal_ready():
+            return None
+        n = self.road_plane_normal.double()
+        pitch = math.degrees(math.asin(float(n[2].clamp(-1, 1))))
+        roll = math.degrees(math.atan2(float(n[0]), float(n[1])))
+        return pitch, roll
 
     @torch.no_grad()
     def update_road_pitch(self, poses: dict[int, Tensor], rate: float = 0.02) -> None:
@@ -343,7 +417,9 @@ class MonoPP(nn.Module):
     ) -> StepOutput:
         """:meth:`forward` with autocast off (networks excepted)."""
         cfg_m, cfg_l = self.cfg.model, self.cfg.loss
-        if self.road_angles is not None:  # every use of the normal below sees the learned one
+        data_normal = batch.normal
+        if self.road_angles is not None or self._plane_normal_ready():
+            # every use of the normal below sees the learned / estimated one
             batch = dataclasses.replace(batch, normal=self.road_normal_of(batch))
         target, K = batch.target, batch.intrinsics.K
         normal, height = batch.normal, batch.camera_height
@@ -409,6 +485,9 @@ class MonoPP(nn.Module):
             disps_native = [d.float() for d in self.depth_decoder(feats) if d is not None]
         disps = [_upsample(d, size) for d in disps_native]
         depths = [disp_to_depth(d, cfg_m.min_depth, cfg_m.max_depth) for d in disps]
+        if self.road_plane_normal is not None and self.training and torch.is_grad_enabled():
+            # the estimate for the next steps (this one used the running estimate so far)
+            self.update_road_plane(depths[0].detach(), batch, data_normal)
 
         # 4. teacher
         teacher: list[dict[int, TeacherPair]] = []

@@ -602,6 +602,10 @@ class Trainer:
         without its own); ``correction_deg`` is the correction itself.
         """
         d = self.cfg.data
+        plane = self.model.road_plane_deg()
+        if plane is not None:
+            return {"epoch": epoch, "pitch_deg": plane[0], "roll_deg": plane[1],
+                    "source": "road plane of the predicted depth"}  # fmt: skip
         motion = self.model.road_pitch_deg()
         if motion is not None:
             return {"epoch": epoch, "pitch_deg": motion, "roll_deg": d.camera_roll_deg,

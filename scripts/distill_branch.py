@@ -10,7 +10,9 @@ The checkpoint must have been written at the end of the homography stage (e.g. a
 networks, teacher and data order, and only what happens after the freeze differs. Each
 ``--variant NAME:K=V[,K=V...]`` (an empty list = the checkpoint's own config) may change only
 what acts from the freeze on (:data:`BRANCH_FIELDS`); anything else would make the common
-stages 1-2 a different run, and is refused naming the field. Trailing ``KEY=VALUE`` tokens apply
+stages 1-2 a different run, and is refused naming the field, unless ``--allow FIELD`` names it:
+then the variant tests that field's effect on stage 3 alone (e.g. ``loss.cert_flow_px``, which
+also masks L_pp in stages 1-2), and the table says so. Trailing ``KEY=VALUE`` tokens apply
 to every variant (e.g. ``data.data_path``).
 
 Per variant: stage 3 trains in this process (``OUT/NAME``, the run folder of a normal run),
@@ -28,6 +30,7 @@ import json
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -63,11 +66,11 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
     return name, overrides
 
 
-def check_branch(saved, cfg) -> list[str]:
+def check_branch(saved, cfg, allow: tuple[str, ...] = ()) -> list[str]:
     """The changed config paths a branch may not change (empty = a valid branch)."""
     from monopp.config import config_diff
 
-    allowed = BRANCH_FIELDS + RESUMABLE
+    allowed = BRANCH_FIELDS + RESUMABLE + tuple(allow)
     return [d for d in config_diff(saved, cfg) if not d.startswith(allowed)]
 
 
@@ -104,11 +107,11 @@ def run_variant(name: str, overrides: list[str], args: argparse.Namespace) -> di
     base = [str(Path(args.out) / "_config.yaml")]
     cfg = load_config(base, [*args.overrides, *overrides, f"train.run_dir={out}"])
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, max_steps=0))
-    bad = check_branch(saved, cfg)
+    bad = check_branch(saved, cfg, tuple(args.allow))
     if bad:
         raise ValueError(
             f"variant '{name}' changes {', '.join(bad)}, which act before the freeze: "
-            f"a branch may change only {', '.join(BRANCH_FIELDS)}"
+            f"a branch may change only {', '.join(BRANCH_FIELDS)} (or what --allow names)"
         )
     train_set = build_dataset(cfg.data, mode="train")
     val_set = build_dataset(cfg.data, mode="val", load_depth=True)
@@ -154,11 +157,14 @@ def _fmt(x, digits=3) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
 
 
-def write_table(rows: list[dict[str, Any]], out: Path, checkpoint: str) -> None:
+def write_table(
+    rows: list[dict[str, Any]], out: Path, checkpoint: str, allow: Sequence[str] = ()
+) -> None:
     """``OUT/branch.md`` and ``OUT/branch.json``."""
     (out / "branch.json").write_text(json.dumps({"checkpoint": checkpoint, "rows": rows}, indent=1))
     lines = [
         f"Stage-3 variants from `{checkpoint}` (test split; last validation epoch).",
+        *([f"Also allowed in stage 3 only: {', '.join(allow)}."] if allow else []),
         "",
         "| variant | overrides | ratio GT/pred (std) | metric AbsRel | median AbsRel | "
         "median d1 | val L_mono | val ratio | teacher ratio / AbsRel | student AbsRel "
@@ -186,6 +192,14 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--split", default="synthetic", help="evaluation split (monopp.evaluate)")
     parser.add_argument("--overwrite", action="store_true", help="retrain scored variants")
+    parser.add_argument(
+        "--allow",
+        action="append",
+        default=[],
+        metavar="FIELD",
+        help="also allow this config path (it acts before the freeze too: the variant then "
+        "tests its stage-3 effect alone)",
+    )
     parser.add_argument("overrides", nargs="*", help="KEY=VALUE for every variant")
     args = parser.parse_args(argv)
     try:
@@ -223,7 +237,7 @@ def main(argv=None) -> int:
                 print(f"distill_branch.py: variant '{name}': {error}", file=sys.stderr)
                 failed = True
                 continue
-        write_table(rows, out, str(checkpoint))
+        write_table(rows, out, str(checkpoint), args.allow)
         print((out / "branch.md").read_text())
     return 1 if failed else 0
 

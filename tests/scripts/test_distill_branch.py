@@ -80,3 +80,14 @@ def test_variant_syntax_is_checked(branch):
     for text in ("nocolon", ":x=1", "a:x"):
         with pytest.raises(ValueError, match="--variant"):
             branch.parse_variant(text)
+
+
+def test_only_fields_that_act_after_the_freeze_may_differ(branch):
+    from monopp.config import load_config
+
+    base = load_config([str(TINY)])
+    same_stages = load_config([str(TINY)], ["schedule.distill.consist=0.1", "train.seed=3"])
+    assert branch.check_branch(base, same_stages) == []
+    earlier = load_config([str(TINY)], ["loss.cert_flow_px=2.0", "optim.learning_rate=1e-3"])
+    assert branch.check_branch(base, earlier) == ["loss.cert_flow_px", "optim.learning_rate"]
+    assert branch.check_branch(base, earlier, ("loss.cert_flow_px",)) == ["optim.learning_rate"]

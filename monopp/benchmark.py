@@ -9,7 +9,11 @@
 * Training (:mod:`monopp.perf.training`): the step time and peak memory of MonoPP's stage 1
   (the teacher trains) and stage 3 (the teacher frozen) against a Monodepth2-style step
   (ResNet-50 depth + ResNet-18 pose, one min-reprojection loss), at 640x192 and at the demo
-  size, plus the FLOP ratios.
+  size, plus the FLOP ratios and each stage's overhead (time ratio / FLOP ratio).
+* Machine peak (:mod:`monopp.perf.flops`): the best-of-a-few GFLOP/s of a square float32
+  ``torch.mm`` (and bfloat16 where native) at the benchmark's thread count; each inference
+  path's efficiency is its achieved convolution + matrix FLOP/s over the peak of its
+  precision.
 * Data loading (:mod:`monopp.perf.loader`): samples/s of the KITTI-layout loader with 2
   workers at 640x192 against what the training step consumes.
 
@@ -79,6 +83,8 @@ class Settings:
             frames are absent (KITTI's raw size).
         layers: ResNet depths of the student, the warping encoder and the pose net (the
             paper's 50, 50, 18; smaller only for tests).
+        peak_n, peak_repeats: the square matrix size and timings of the CPU GEMM peak.
+        peak_n_cuda: the matrix size of the CUDA GEMM peak (a GPU needs larger ones).
     """
 
     height: int = 192
@@ -104,6 +110,9 @@ class Settings:
     shared: str | None = None
     loader_synthetic_size: tuple[int, int] = (375, 1242)
     layers: tuple[int, int, int] = (50, 50, 18)
+    peak_n: int = 2048
+    peak_repeats: int = 5
+    peak_n_cuda: int = 8192
 
     @classmethod
     def quick(cls, **changes: Any) -> Settings:
@@ -117,6 +126,9 @@ class Settings:
             demo_repeats=3,
             loader_batch=4,
             loader_batches=10,
+            peak_n=1024,
+            peak_repeats=3,
+            peak_n_cuda=4096,
         )
         return replace(base, **changes)
 
@@ -130,10 +142,10 @@ def _train_section(s: Settings, device: torch.device, quiet: bool) -> dict[str, 
     from monopp.perf.training import benchmark_training
 
     sizes = {}
-    plan = [(s.height, s.width, s.train_repeats, False)]
+    plan = [(s.height, s.width, s.train_repeats)]
     if (s.demo_height, s.demo_width) != (s.height, s.width):
-        plan.append((s.demo_height, s.demo_width, s.demo_repeats, True))
-    for height, width, repeats, flops in plan:
+        plan.append((s.demo_height, s.demo_width, s.demo_repeats))
+    for height, width, repeats in plan:
         _log(f"training steps at {width}x{height}, batch {s.train_batch}", quiet)
         sizes[f"{width}x{height}"] = benchmark_training(
             height,
@@ -143,26 +155,30 @@ def _train_section(s: Settings, device: torch.device, quiet: bool) -> dict[str, 
             device=device,
             layers=s.layers,
             memory=s.memory,
-            flops=flops or len(plan) == 1,
+            flops=True,  # at every size: an overhead compares times and FLOPs of one size
             kinds=_train_kinds(device),
         )
     main = sizes[f"{s.width}x{s.height}"]
     mono, warp, pose = s.layers
-    flops = next((t["flops"] for t in sizes.values() if "flops" in t), {})
+    flops = main.get("flops", {})
     return {
         "device": str(device),
         "note": f"zero_grad + forward + backward + Adam; baseline = ResNet-{mono} depth + "
         f"ResNet-{pose} pose, one min-reprojection loss, 4 scales; MonoPP = ResNet-{mono} "
         f"student, ResNet-{warp} warping encoder, ResNet-{pose} pose; stage 1 = warm-up, "
-        "stage 3 = distillation with the teacher frozen; ratio = step / baseline step",
+        "stage 3 = distillation with the teacher frozen; ratio = step / baseline step; "
+        "FLOPs = convolution + matrix FLOPs of forward and backward as run (about 3x the "
+        "forward for a trained network, 1x for a frozen one); overhead = ratio / FLOP ratio",
         "baseline_step_s": main["baseline_step_s"],
         "stage1_step_s": main["stage1_step_s"],
         "stage1_ratio": main["stage1_ratio"],
+        "stage1_overhead": main.get("stage1_overhead"),
         "stage3_step_s": main["stage3_step_s"],
         "stage3_ratio": main["stage3_ratio"],
+        "stage3_overhead": main.get("stage3_overhead"),
         **{
             f"stage3_bf16_{k}": main[f"stage3_bf16_{k}"]
-            for k in ("step_s", "ratio")
+            for k in ("step_s", "ratio", "overhead")
             if f"stage3_bf16_{k}" in main
         },
         "peak_mib": {
@@ -175,7 +191,7 @@ def _train_section(s: Settings, device: torch.device, quiet: bool) -> dict[str, 
 
 def _train_kinds(device: str | torch.device) -> tuple[str, ...]:
     """The step kinds to time: stage 3 also with a bf16 frozen teacher where bf16 is fast."""
-    from monopp.inference import cpu_has_bf16
+    from monopp.deploy.paths import cpu_has_bf16
     from monopp.perf.training import STEP_KINDS
 
     device = torch.device(device)
@@ -228,6 +244,7 @@ def _loader_section(s: Settings, train: dict[str, Any] | None, quiet: bool) -> d
 
 def run_benchmark(settings: Settings, quiet: bool = False) -> dict[str, Any]:
     """Run the sections of ``settings``; the result dictionary (what ``--json`` writes)."""
+    from monopp.perf.flops import measure_peaks
     from monopp.perf.report import evaluate_targets, machine_info
 
     if settings.threads:
@@ -239,6 +256,27 @@ def run_benchmark(settings: Settings, quiet: bool = False) -> dict[str, Any]:
     started = time.perf_counter()
     result: dict[str, Any] = {"machine": machine_info(), "settings": asdict(settings)}
     notes = []
+    machine = result["machine"]
+    threads = torch.get_num_threads()
+    _log(f"GEMM peak: square torch.mm, n={settings.peak_n}, {threads} threads", quiet)
+    machine["peak_gflops"] = measure_peaks("cpu", settings.peak_n, settings.peak_repeats)
+    machine["peak_gemm"] = {
+        "n": settings.peak_n,
+        "repeats": settings.peak_repeats,
+        "threads": threads,
+        "flops": "2 n^3 per torch.mm, best of the repeats",
+    }
+    if device.type == "cuda":
+        machine["peak_gflops_cuda"] = measure_peaks(
+            device, settings.peak_n_cuda, settings.peak_repeats
+        )
+        machine["peak_gemm"]["n_cuda"] = settings.peak_n_cuda
+        if torch.backends.cudnn.allow_tf32 and not torch.backends.cuda.matmul.allow_tf32:
+            notes.append(
+                "CUDA: cuDNN may run float32 convolutions in TF32 (torch.backends.cudnn."
+                "allow_tf32) while the float32 GEMM peak is plain float32: a float32 path's "
+                "CUDA efficiency can exceed 1"
+            )
     if "inference" in settings.sections:
         from monopp.perf.inference import benchmark_inference
 
@@ -254,10 +292,12 @@ def run_benchmark(settings: Settings, quiet: bool = False) -> dict[str, Any]:
             num_layers=settings.layers[0],
         )
         _log(f"inference on the CPU at {settings.width}x{settings.height}", quiet)
-        result["inference"] = benchmark_inference(device="cpu", **kw)
+        result["inference"] = benchmark_inference(device="cpu", peaks=machine["peak_gflops"], **kw)
         if device.type == "cuda":
             _log("inference on CUDA", quiet)
-            result["inference_cuda"] = benchmark_inference(device=device, **kw)
+            result["inference_cuda"] = benchmark_inference(
+                device=device, peaks=machine["peak_gflops_cuda"], **kw
+            )
         if not settings.checkpoint:
             notes.append(
                 "inference used an untrained stand-in student (BatchNorm statistics of rendered "

@@ -143,8 +143,8 @@ def _default_output(args) -> Path:
 
 def _evaluate_depth(args, device) -> int:
     from monopp.config import FlatMaskConfig
+    from monopp.deploy.model import load_depth_model
     from monopp.evaluation import evaluator as ev
-    from monopp.inference import load_depth_model
 
     data_path = Path(args.data_path)
     splits_dir = Path(

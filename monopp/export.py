@@ -51,7 +51,7 @@ def export_onnx(
     """Write ``model`` (image [B,3,H,W] -> depth [B,1,H,W]) as an ONNX file, dynamic batch.
 
     Args:
-        model: The student (:class:`monopp.inference.DepthModel`); exported in eval mode on
+        model: The student (:class:`monopp.deploy.model.DepthModel`); exported in eval mode on
             the CPU (a copy is not made: the model is moved to the CPU).
         path: The ONNX file to write.
         height: Input height (a multiple of 32, at least 64).
@@ -223,7 +223,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _error(f"output folder {output.parent} does not exist")
         return 2
 
-    from monopp.inference import load_depth_model
+    from monopp.deploy.model import load_depth_model
 
     try:
         model, _ = load_depth_model(args.checkpoint, "cpu")

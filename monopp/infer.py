@@ -3,15 +3,19 @@
 ``python -m monopp.infer --checkpoint CKPT --input IMAGE|FOLDER|VIDEO --output DIR``
 
 Frames of any size are resized to the model's training size and the depth is upsampled
-back; see :mod:`monopp.predict` for the outputs. Intrinsics come from ``--intrinsics FILE``
-(the camera-file format of :mod:`monopp.data.folder`), from ``--fx --fy --cx --cy`` (pixels of
-the input frames), or else KITTI's normalised K scaled to each frame (with a warning). The
-camera height, pitch and roll come from the flags, else the camera file, else the
-checkpoint's config. Usage errors, a missing checkpoint and unreadable inputs print one line
-and exit with status 2, leaving nothing in the output folder.
+back; see :mod:`monopp.deploy.outputs` for the files written. Intrinsics come from
+``--intrinsics FILE`` (the camera-file format of :mod:`monopp.data.folder`), from ``--fx --fy
+--cx --cy`` (pixels of the input frames), else from the checkpoint's own camera (a checkpoint
+trained on the ``folder`` dataset stores its camera file's), else KITTI's normalised K scaled
+to each frame (with a warning); the console names the one used. The camera height, pitch and
+roll come from the flags, else the camera file, else the checkpoint's camera, else the
+checkpoint's config (:mod:`monopp.deploy.camera`). The disparity PNGs are coloured on a fixed
+metric scale (``--colour-range 3 80`` metres, the default) or per frame (``--colour-range
+per-frame``). Usage errors, a missing checkpoint and unreadable inputs print one line and exit
+with status 2, leaving nothing in the output folder.
 
 The student runs along the fastest inference path that stays within 1 % of plain float32
-(``--path auto``, the default; :func:`monopp.inference.select_path`): on a CPU with bf16
+(``--path auto``, the default; :func:`monopp.deploy.paths.select_path`): on a CPU with bf16
 units, bfloat16 autocast with channels-last memory and folded BatchNorm, on CUDA float16; the
 check runs once per call on a rendered probe frame. ``--path fp32`` forces plain float32.
 """
@@ -27,12 +31,22 @@ from pathlib import Path
 import torch
 
 from monopp.data.images import DataError
-from monopp.inference import INFERENCE_PATHS
+from monopp.deploy.outputs import DEFAULT_COLOUR_RANGE
+from monopp.deploy.paths import INFERENCE_PATHS
 from monopp.utils.checkpoint import CheckpointError
 from monopp.utils.cli import OneLineParser
 from monopp.utils.pointcloud import DEFAULT_MAX_RANGE
 
 PROG = "monopp.infer"
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    """argparse's formatter, showing ``--colour-range``'s two forms as they are typed."""
+
+    def _format_args(self, action: argparse.Action, default_metavar: str) -> str:
+        if action.dest == "colour_range":
+            return "{MIN MAX | per-frame}"
+        return super()._format_args(action, default_metavar)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     """
     parser = OneLineParser(
         prog=PROG,
+        formatter_class=_HelpFormatter,
         description="Predict metric depth maps (and point clouds) with a trained MonoPP "
         "checkpoint, for an image, a folder of images or a video.",
         epilog="example: python -m monopp.infer --checkpoint runs/kitti/best.pt --input "
@@ -58,7 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--intrinsics",
         metavar="FILE",
         help="camera file (yaml/json: fx fy cx cy [image_width image_height | normalized: "
-        "true] [camera_height pitch_deg roll_deg])",
+        "true] [camera_height pitch_deg roll_deg]); default: the checkpoint's own camera "
+        "(folder-trained checkpoints), else KITTI's normalised K",
     )
     for name in ("fx", "fy", "cx", "cy"):
         cam.add_argument(
@@ -69,13 +85,22 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         metavar="M",
         help="camera height above the road in metres (default: camera file, else the "
-        "checkpoint's data.camera_height)",
+        "checkpoint's camera, else its data.camera_height)",
     )
     cam.add_argument(
         "--pitch", type=float, metavar="DEG", help="camera pitch in degrees, + = looking down"
     )
     cam.add_argument("--roll", type=float, metavar="DEG", help="camera roll in degrees")
     out = parser.add_argument_group("output")
+    near, far = DEFAULT_COLOUR_RANGE
+    out.add_argument(
+        "--colour-range",
+        nargs="+",
+        default=[str(near), str(far)],
+        help=f"colours of <name>_disp.png: a fixed metric scale, disparity 1/MAX to 1/MIN "
+        f"(MIN, MAX in metres; clipped; default {near:g} {far:g}, the same in every frame), "
+        "or per-frame (each frame's 5th-95th percentile: more detail, not comparable)",
+    )
     out.add_argument("--ply", action="store_true", help="also write <name>.ply point clouds")
     out.add_argument("--ply-ascii", action="store_true", help="ascii PLY instead of binary")
     out.add_argument(
@@ -105,6 +130,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _colour_range(parser: argparse.ArgumentParser, values: list[str]) -> tuple | None:
+    """``--colour-range`` as (MIN, MAX) metres, or None for per-frame."""
+    if values == ["per-frame"]:
+        return None
+    usage = "--colour-range takes MIN MAX (metres, 0 < MIN < MAX) or per-frame"
+    if len(values) != 2:
+        parser.error(f"{usage}, got {' '.join(values)}")
+    try:
+        near, far = (float(v) for v in values)
+    except ValueError:
+        parser.error(f"{usage}, got {' '.join(values)}")
+    if not (math.isfinite(near) and math.isfinite(far) and 0 < near < far):
+        parser.error(f"{usage}, got {' '.join(values)}")
+    return near, far
+
+
 def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     values = [args.fx, args.fy, args.cx, args.cy]
     if any(v is not None for v in values) and any(v is None for v in values):
@@ -126,6 +167,7 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if args.device == "cuda" and not torch.cuda.is_available():
         parser.error("--device cuda: CUDA is not available")
+    args.colour_range = _colour_range(parser, args.colour_range)
 
 
 def _warn(message: str) -> None:
@@ -150,8 +192,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _check_args(parser, args)
-    from monopp.inference import load_depth_model, select_path
-    from monopp.predict import CameraSetup, PlyOptions, format_summary, open_frames, run_inference
+    from monopp.deploy.camera import CameraSetup, choose_camera
+    from monopp.deploy.frames import open_frames
+    from monopp.deploy.model import load_depth_model
+    from monopp.deploy.outputs import PlyOptions
+    from monopp.deploy.paths import select_path
+    from monopp.deploy.run import format_summary, run_inference
 
     device = args.device
     if device == "auto":
@@ -169,30 +215,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         with open_frames(args.input, args.every) as frames:
             model, cfg = load_depth_model(args.checkpoint, device)
             runner, tried = select_path(model, args.path)
-            if camera is None:
-                camera = CameraSetup.fallback_kitti()
-                _warn(
-                    "no intrinsics given (--intrinsics FILE or --fx/--fy/--cx/--cy): assuming "
-                    "KITTI's normalised K (fx 0.58 W, fy 1.92 H, cx 0.5 W, cy 0.5 H) scaled to "
-                    f"each frame (checkpoint trained on '{cfg.data.dataset}', data.intrinsics="
-                    f"{cfg.data.intrinsics}); depth and point clouds are only metric for such "
-                    "a camera"
-                )
-            height, height_source = args.camera_height, "--camera-height"
-            if height is None and file_values.get("camera_height") is not None:
-                height, height_source = file_values["camera_height"], "camera file"
-            if height is None:
-                height, height_source = cfg.data.camera_height, "checkpoint data.camera_height"
-            pitch = next(
-                v
-                for v in (args.pitch, file_values.get("pitch_deg"), cfg.data.camera_pitch_deg)
-                if v is not None
-            )
-            roll = next(
-                v
-                for v in (args.roll, file_values.get("roll_deg"), cfg.data.camera_roll_deg)
-                if v is not None
-            )
+            choice = choose_camera(
+                camera, file_values, model.training_camera, cfg.data,
+                args.camera_height, args.pitch, args.roll,
+            )  # fmt: skip
+            if choice.warning:
+                _warn(choice.warning)
             ply = None
             if args.ply:
                 max_range = args.max_range if math.isfinite(args.max_range) else None
@@ -200,21 +228,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             summary = run_inference(
                 runner,
                 frames,
-                camera,
+                choice.camera,
                 args.output,
-                height,
-                pitch,
-                roll,
+                choice.camera_height,
+                choice.pitch_deg,
+                choice.roll_deg,
                 ply=ply,
                 batch_size=args.batch_size,
                 progress=not args.quiet,
                 info={
                     "checkpoint": str(Path(args.checkpoint)),
                     "device": device,
-                    "camera_height_source": height_source,
+                    "camera_height_source": choice.height_source,
                     "inference_path": runner.path.name,
                     "inference_path_rel_diff": tried,
                 },
+                colour_range=args.colour_range,
             )
     except (CheckpointError, DataError) as error:
         _error(error)

@@ -652,7 +652,20 @@ class Trainer:
             "nonfinite_in_a_row": self.nonfinite_in_a_row,
             "log_lines": dict(self.log_lines),
             "rng": rng_state(self.device),  # host generators + this device's CUDA state
+            "camera": self._training_camera(),  # what monopp.infer assumes without intrinsics
         }
+
+    def _training_camera(self) -> dict[str, Any] | None:
+        """The training set's one camera (:func:`monopp.deploy.camera.training_camera`), cached.
+
+        K at the training size, the recorded frame size, camera height, pitch and roll of a
+        ``folder`` training set's camera file; None for the other datasets.
+        """
+        if not hasattr(self, "_camera"):
+            from monopp.deploy.camera import training_camera
+
+            self._camera = training_camera(self.train_set)
+        return self._camera
 
     def save(self, path: str | Path) -> Path:
         """Write a checkpoint atomically."""

@@ -72,8 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     from monopp.data.folder import list_frames, read_camera_file
     from monopp.data.images import load_rgb
     from monopp.data.transforms import resize, to_tensor
+    from monopp.deploy.model import load_depth_model
     from monopp.evaluation.pose import load_pose_model, predict_relative_poses
-    from monopp.inference import load_depth_model
 
     model, cfg = load_depth_model(args.checkpoint)
     H, W = cfg.data.height, cfg.data.width

@@ -20,7 +20,8 @@ the control's, and writes ``RUN/report.md`` with ``RUN/report/*.png``:
   behind the camera beside the GT's;
 * with ``--kitti DIR`` holding the shared KITTI frames (``kitti_raw_*_seq40/input`` and the
   2011_09_26 calibration, or a folder of images): ``python -m monopp.infer`` on a few of them
-  into ``RUN/kitti_infer``, and their depth maps and per-frame camera-height estimates (a
+  into ``RUN/kitti_infer``, and their depth maps (one fixed colour scale for every frame,
+  :data:`KITTI_COLOUR_RANGE`) and per-frame camera-height estimates (a
   model trained only on the synthetic world is not expected to do well there);
 * the wall time of the whole demo (``--started-at``) and the training time of each run.
 
@@ -60,6 +61,10 @@ from monopp.evaluation.report import (
 PROG = "demo_report"
 KITTI_CAMERA_HEIGHT = 1.65
 """Mounting height of KITTI's cameras above the road (metres)."""
+KITTI_COLOUR_RANGE = (3.0, 80.0)
+"""Depths (metres) of the brightest and darkest colour of the KITTI frames' disparity maps:
+one fixed scale for every frame (``monopp.infer --colour-range``), so that the frames can be
+compared and a depth map collapsed to one depth looks flat, not like a scene."""
 KITTI_SEQUENCE = "kitti_raw_2011_09_26_image02_seq40/input"
 KITTI_CALIB = "kitti_2011_09_26_calib"
 VIEW_SIZE = (240, 360)  # height, width of the point-cloud renderings
@@ -332,6 +337,7 @@ def run_kitti(
     shutil.rmtree(target, ignore_errors=True)
     argv = ["--checkpoint", str(checkpoint), "--input", str(frames), "--output", str(target)]
     argv += ["--every", str(every), "--camera-height", f"{KITTI_CAMERA_HEIGHT}"]
+    argv += ["--colour-range", *(f"{v:g}" for v in KITTI_COLOUR_RANGE)]
     argv += _kitti_intrinsics(calib, files[0])
     command = " ".join(["python -m monopp.infer", *argv])
     print(f"{PROG}: {command}")
@@ -510,7 +516,14 @@ def _kitti_section(kitti: dict[str, Any] | None, root: str | None) -> list[str]:
     intrinsics = summary.get("intrinsics", {}).get("source", "?")
     if kitti.get("calib"):
         intrinsics = f"P_rect_02 of `{kitti['calib']}`, passed as {intrinsics}"
-    lines += [f"Intrinsics: {intrinsics}.", ""]
+    near, far = KITTI_COLOUR_RANGE
+    lines += [
+        f"Intrinsics: {intrinsics}.",
+        "",
+        f"Depth maps: 1 / depth on one fixed colour scale for every frame, {near:g} m "
+        f"(brightest) to {far:g} m (darkest), clipped; the median depth column gives the scale.",
+        "",
+    ]
     rows = []
     for frame in kitti["frames"]:
         depth = np.load(Path(summary["output"]) / f"{frame['name']}_depth.npy")

@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+CONFIGS = REPO / "configs"  # tests name config files by this path, never relative to the cwd
+TINY_CONFIG = CONFIGS / "synthetic_tiny.yaml"
 
 
 def shared_root() -> Path:
@@ -20,4 +22,18 @@ def shared_dir() -> Path:
     root = shared_root()
     if not root.is_dir():
         pytest.skip(f"shared data folder {root} is absent (a fresh clone has none)")
+    return root
+
+
+def require_shared(*relative: str | Path) -> Path:
+    """The shared folder, after skipping the calling test unless it holds every ``relative``
+    path (a partial copy of ../shared skips the tests whose files it lacks, never errors)."""
+    root = shared_root()
+    if not root.is_dir():
+        pytest.skip(f"shared data folder {root} is absent (a fresh clone has none)")
+    missing = [str(r) for r in relative if not (root / r).exists()]
+    if missing:
+        more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+        shown = ", ".join(missing[:3]) + more
+        pytest.skip(f"shared data folder {root} lacks {shown}")
     return root

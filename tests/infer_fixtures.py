@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from conftest import TINY_CONFIG
 from PIL import Image
 from synthetic_samples import SceneSamples
 
@@ -19,7 +20,7 @@ TRAIN_HEIGHT, TRAIN_WIDTH = 64, 128  # configs/synthetic_tiny.yaml
 
 def tiny_checkpoint(path: Path) -> Path:
     """An untrained student of configs/synthetic_tiny.yaml (64 x 128), via Trainer.save."""
-    cfg = load_config(["configs/synthetic_tiny.yaml"], ["model.num_scales=1"])
+    cfg = load_config([TINY_CONFIG], ["model.num_scales=1"])
     return Trainer(cfg, SceneSamples(n=2)).save(path)
 
 
@@ -60,3 +61,46 @@ def write_video(path: Path, width: int, height: int, count: int, seed: int = 0) 
         writer.write(cv2.cvtColor((image * 255).round().astype(np.uint8), cv2.COLOR_RGB2BGR))
     writer.release()
     return path
+
+
+FOLDER_CAMERA = dict(
+    fx=230.4, fy=204.8, cx=127.5, cy=60.0, image_width=256, image_height=128,
+    camera_height=1.3, pitch_deg=2.0, roll_deg=-1.0,
+)  # fmt: skip
+"""The camera file of :func:`folder_checkpoint`'s training data (256 x 128 frames)."""
+
+
+def folder_checkpoint(root: Path, path: Path) -> Path:
+    """An untrained student "trained" on the folder dataset with the camera FOLDER_CAMERA.
+
+    Writes 3 frames of 256 x 128 into ``root/drive``, ``root/camera.yaml`` and a split, builds
+    the training set as ``monopp.train`` does (data.dataset=folder) and saves via Trainer.save.
+    """
+    import yaml
+
+    from monopp.data.loader import build_dataset
+
+    write_frames(root / "drive", 256, 128, 3, seed=5)
+    (root / "camera.yaml").write_text(yaml.safe_dump(FOLDER_CAMERA))
+    split = root / "train_files.txt"
+    split.write_text("drive 1\n")
+    cfg = load_config(
+        [TINY_CONFIG],
+        ["model.num_scales=1", "data.dataset=folder", f"data.data_path={root}"],
+    )
+    return Trainer(cfg, build_dataset(cfg.data, split, mode="train")).save(path)
+
+
+def spread_depth_checkpoint(source: Path, path: Path, scale: float = 1.0) -> Path:
+    """A copy of ``source`` whose untrained depth spreads over ~2-40 m, times ``scale``.
+
+    ``scale`` multiplies model.min_depth and model.max_depth, which multiplies every predicted
+    depth by ``scale`` (exactly, in floating point, for a power of two).
+    """
+    state = load_checkpoint(source)
+    state["model"]["depth_decoder.heads.0.bias"].fill_(-4.0)
+    state["model"]["depth_decoder.heads.0.weight"].mul_(20.0)
+    model = state["config"]["model"]
+    model["min_depth"] *= scale
+    model["max_depth"] *= scale
+    return save_checkpoint(state, path)

@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from monopp.benchmark import Settings, main, run_benchmark
-from monopp.inference import (
+from monopp.deploy.paths import (
     auto_paths,
     cpu_has_bf16,
     fold_batchnorm,
@@ -189,6 +189,8 @@ TINY = Settings.quick(
     loader_batches=2,
     loader_synthetic_size=(96, 320),
     layers=(18, 18, 18),
+    peak_n=128,
+    peak_repeats=2,
 )
 
 
@@ -216,7 +218,7 @@ def test_a_quick_run_has_the_documented_json(tiny_result):
     assert inf["best_ratio"] == inf["paths"][inf["best_path"]]["ratio"]
     assert inf["infer_default"] == auto_paths("cpu")[0]
     train = r["train"]
-    from monopp.inference import cpu_has_bf16
+    from monopp.deploy.paths import cpu_has_bf16
 
     bf16 = ("stage3_bf16",) if cpu_has_bf16() else ()  # timed where bf16 is native
     assert ("stage3_bf16_ratio" in train) == bool(bf16)
@@ -234,11 +236,57 @@ def test_a_quick_run_has_the_documented_json(tiny_result):
         loader["samples_per_s"] / loader["training_samples_per_s"]
     )
     assert set(r["targets"]) == {
+        "fp32_efficiency",
+        "stage1_overhead",
+        "stage3_overhead",
         "inference_best_ratio",
         "stage1_ratio",
         "stage3_ratio",
         "loader_ratio",
     } | {f"{k}_ratio" for k in bf16}
+    done = {n for n, t in r["targets"].items() if t["done_when"]}
+    assert done == {"fp32_efficiency", "stage1_overhead", "stage3_overhead", "loader_ratio"}
+
+
+def test_a_quick_run_has_the_efficiency_and_overhead_keys(tiny_result):
+    r = json.loads(json.dumps(tiny_result))
+    peaks = r["machine"]["peak_gflops"]
+    assert set(peaks) == {"fp32", "bf16"}
+    assert isinstance(peaks["fp32"], float) and math.isfinite(peaks["fp32"]) and peaks["fp32"] > 0
+    if cpu_has_bf16():
+        assert isinstance(peaks["bf16"], float) and peaks["bf16"] > 0
+    else:
+        assert peaks["bf16"] is None
+    assert r["machine"]["peak_gemm"]["n"] == 128 and r["machine"]["peak_gemm"]["threads"] == 1
+    inf = r["inference"]
+    assert inf["gflop_per_image"] > 0
+    assert inf["baseline_gflop_per_image"] > inf["gflop_per_image"]  # 4 decoder scales, not 1
+    for name, p in inf["paths"].items():
+        assert p["precision"] in ("fp32", "bf16"), name
+        peak = peaks[p["precision"]]
+        if peak is None:
+            assert p["efficiency"] is None and p["efficiency_b8"] is None
+            continue
+        # achieved FLOP/s of the deployed forward over the peak of the path's precision
+        achieved = inf["gflop_per_image"] / (p["ms"] / 1000)
+        assert p["efficiency"] == pytest.approx(achieved / peak), name
+        achieved_b2 = 2 * inf["gflop_per_image"] / (p["ms_b8"] / 1000)
+        assert p["efficiency_b8"] == pytest.approx(achieved_b2 / peak), name
+    assert inf["paths"]["bf16_cl"]["precision"] == "bf16"
+    assert inf["paths"]["onnxruntime"]["precision"] == "fp32"
+    assert inf["fp32_path"] == best_path(inf["paths"], "fp32")
+    assert isinstance(inf["fp32_efficiency"], float) and inf["fp32_efficiency"] > 0
+    assert inf["fp32_efficiency"] == inf["paths"][inf["fp32_path"]]["efficiency"]
+    assert inf["best_efficiency"] == inf["paths"][inf["best_path"]]["efficiency"]
+    assert inf["baseline_efficiency"] > 0
+    train = r["train"]
+    for stage in ("stage1", "stage3"):
+        value = train[f"{stage}_overhead"]
+        assert isinstance(value, float) and value > 0
+        assert value == pytest.approx(train[f"{stage}_ratio"] / train["flops_ratio"][stage])
+    for t in r["targets"].values():
+        assert isinstance(t["value"], float) and isinstance(t["met"], bool)
+        assert isinstance(t["done_when"], bool)
 
 
 def test_the_report_and_markdown_name_every_path(tiny_result):
@@ -247,6 +295,8 @@ def test_the_report_and_markdown_name_every_path(tiny_result):
     for name in tiny_result["inference"]["paths"]:
         assert name in text and f"| {name} |" in md
     assert "stage 3 (teacher frozen)" in md and "Measured with `python -m" in md
+    assert "GEMM peak" in text and "% peak b1" in md and "overhead" in md
+    assert "reported only, superseded by" in text
     assert "\n\n| path |" in md  # a table starts after a blank line
     targets = evaluate_targets(tiny_result)
     assert targets["stage1_ratio"]["target"] == "<= 2.3"

@@ -15,13 +15,13 @@ from monopp.config import (
     DataConfig,
     ScheduleConfig,
     StageConfig,
-    _validate,
     config_diff,
     config_from_dict,
     config_to_dict,
     dump_yaml,
     load_config,
 )
+from monopp.config.validate import _validate
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG_FILES = sorted((REPO / "configs").glob("**/*.yaml"))
@@ -535,7 +535,7 @@ def test_cli_subprocess():
 
 
 def test_optional_fields_accept_null():
-    from monopp.config import _INVALID, _convert
+    from monopp.config.build import _INVALID, _convert
 
     problems: list[ConfigProblem] = []
     assert _convert(None, int | None, "x.y", problems) is None

@@ -13,9 +13,9 @@ from monopp.config import load_config
 from monopp.data import synthetic
 from monopp.data.images import load_depth_png
 from monopp.data.loader import build_dataset
+from monopp.deploy.model import load_depth_model
 from monopp.evaluate import main
 from monopp.evaluation.metrics import METRIC_NAMES
-from monopp.inference import load_depth_model
 from monopp.trainer import Trainer
 
 REPO = Path(__file__).resolve().parents[1]

@@ -9,8 +9,8 @@ import pytest
 import torch
 from infer_fixtures import TRAIN_HEIGHT, TRAIN_WIDTH, tiny_checkpoint
 
+from monopp.deploy.model import load_depth_model
 from monopp.export import main
-from monopp.inference import load_depth_model
 from monopp.utils.checkpoint import load_checkpoint, save_checkpoint
 
 

@@ -19,9 +19,11 @@ from infer_fixtures import (
 from PIL import Image
 
 from monopp.data.synthetic import make_scene
+from monopp.deploy.camera import CameraSetup
+from monopp.deploy.frames import open_frames
+from monopp.deploy.run import format_summary, run_inference
 from monopp.geometry import Intrinsics
 from monopp.infer import main
-from monopp.predict import CameraSetup, format_summary, open_frames, run_inference
 from monopp.utils.pointcloud import read_ply
 
 PLANE_DEPTH = 7.5
@@ -312,7 +314,7 @@ def test_camera_height_summary_of_the_true_depth(tmp_path):
 
 
 def test_default_path_is_the_fast_one_and_within_1pc_of_fp32(files, capsys, tmp_path):
-    from monopp.inference import auto_paths
+    from monopp.deploy.paths import auto_paths
     from monopp.utils.checkpoint import load_checkpoint, save_checkpoint
 
     state = load_checkpoint(files["ckpt"])  # spread the untrained depth over ~2-40 m

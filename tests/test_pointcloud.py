@@ -7,8 +7,9 @@ import pytest
 import torch
 
 from monopp.data.synthetic import make_scene
+from monopp.deploy.outputs import depth_to_png_mm
+from monopp.deploy.run import estimate_camera_height, height_statistics
 from monopp.geometry import Intrinsics, road_normal
-from monopp.predict import depth_to_png_mm, estimate_camera_height, height_statistics
 from monopp.utils.pointcloud import depth_to_points, read_ply, write_ply
 
 ROAD = 1

@@ -422,7 +422,7 @@ def test_evaluate_infer_export_refuse_a_foreign_checkpoint(capsys, world, foreig
 def test_a_checkpoint_whose_weights_do_not_fit_its_config(capsys, tmp_path):
     from monopp import export
     from monopp.config import config_to_dict, load_config
-    from monopp.inference import DepthModel
+    from monopp.deploy.model import DepthModel
     from monopp.utils.checkpoint import save_checkpoint
 
     cfg = load_config([REPO / "configs/synthetic_tiny.yaml"])

@@ -2,12 +2,18 @@
 
 The baseline is how a Monodepth2-style implementation runs the deployed student (ResNet-50 +
 depth decoder): eager float32, contiguous NCHW, every decoder scale computed, batch 1. Each
-monopp path (:data:`monopp.inference.INFERENCE_PATHS`, plus torch.compile, ONNX Runtime and,
+monopp path (:data:`monopp.deploy.paths.INFERENCE_PATHS`, plus torch.compile, ONNX Runtime and,
 on CUDA, CUDA graphs) is first checked against plain float32 (median relative depth
-difference, :func:`monopp.inference.median_relative_difference`) on rendered street frames,
+difference, :func:`monopp.deploy.paths.median_relative_difference`) on rendered street frames,
 then every path is timed round-robin with the baseline (:func:`time_round_robin`), so the
 ratios hold on a machine whose speed drifts. Set-up costs (folding, compiling, exporting,
 graph capture) are measured separately and never count as latency.
+
+Efficiency: every path runs the deployed forward (scale 0 only), so each is credited with the
+convolution + matrix-product FLOPs of that forward (:func:`monopp.perf.flops.count_flops` on
+the eager float32 student, 2 per multiply-accumulate; the baseline with its own, all four
+scales) and its achieved FLOP/s is divided by the machine's GEMM peak in the path's precision
+(:func:`monopp.perf.flops.measure_peaks`).
 """
 
 from __future__ import annotations
@@ -25,18 +31,18 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from monopp.inference import (
+from monopp.deploy.model import DepthModel, load_depth_model
+from monopp.deploy.paths import (
     DEFAULT_TOLERANCE,
     INFERENCE_PATHS,
-    DepthModel,
     auto_paths,
     cpu_has_bf16,
-    load_depth_model,
     median_relative_difference,
     prepare_path,
     probe_images,
 )
 from monopp.networks import disp_to_depth
+from monopp.perf.flops import count_flops, efficiency, precision_name
 from monopp.perf.training import paired_ratio, time_round_robin
 
 __all__ = [
@@ -47,6 +53,7 @@ __all__ = [
     "best_path",
     "build_candidates",
     "check_parity",
+    "path_efficiency",
     "stand_in_student",
 ]
 
@@ -111,6 +118,8 @@ class PathCandidate:
         run: images [B,3,H,W] on the device -> depth [B,1,H,W] float32.
         setup_s: seconds spent preparing it (folding, compiling, exporting, capturing).
         notes: remarks for the report (e.g. what the setup time covers).
+        precision: the precision its convolutions run in ("fp32", "bf16", "fp16"), whose
+            GEMM peak its efficiency is measured against.
     """
 
     name: str
@@ -118,6 +127,7 @@ class PathCandidate:
     run: Callable[[Tensor], Tensor]
     setup_s: float = 0.0
     notes: list[str] = field(default_factory=list)
+    precision: str = "fp32"
 
 
 class _CudaGraphs:
@@ -230,7 +240,12 @@ def build_candidates(
         if path.autocast == torch.bfloat16 and device.type == "cpu" and not cpu_has_bf16():
             notes.append("this CPU has no native bf16 (emulated, slow)")
         candidates[name] = PathCandidate(
-            name, path.description, runner, time.perf_counter() - start, notes
+            name,
+            path.description,
+            runner,
+            time.perf_counter() - start,
+            notes,
+            precision_name(path.autocast),
         )
     if device.type == "cuda":
         for name in ("fp16_cl", "bf16_cl"):
@@ -242,6 +257,7 @@ def build_candidates(
                 graphs,
                 time.perf_counter() - start,
                 ["setup excludes the capture (first call of each shape)"],
+                precision_name(INFERENCE_PATHS[name].autocast),
             )
     compiled = ["fp16_cl", "fp32_cl"] if device.type == "cuda" else ["fp32_cl"]
     if device.type == "cpu" and cpu_has_bf16():
@@ -256,6 +272,7 @@ def build_candidates(
             key,
             f"torch.compile (inductor, frozen weights) of {name}",
         )
+        candidates[key].precision = precision_name(INFERENCE_PATHS[name].autocast)
     if onnx and device.type == "cpu":
         try:
             import onnxruntime  # noqa: F401
@@ -296,10 +313,32 @@ def check_parity(
     return out
 
 
-def best_path(paths: dict[str, dict[str, Any]]) -> str | None:
-    """The valid path with the lowest batch-1 latency (None when no path is valid)."""
-    valid = {n: p for n, p in paths.items() if p.get("valid") and p.get("ms") is not None}
+def best_path(paths: dict[str, dict[str, Any]], precision: str | None = None) -> str | None:
+    """The valid path with the lowest batch-1 latency (None when no path is valid).
+
+    With ``precision`` ("fp32", ...), only the paths of that precision compete.
+    """
+    valid = {
+        n: p
+        for n, p in paths.items()
+        if p.get("valid")
+        and p.get("ms") is not None
+        and (precision is None or p.get("precision", "fp32") == precision)
+    }
     return min(valid, key=lambda n: valid[n]["ms"]) if valid else None
+
+
+def path_efficiency(
+    gflop: float | None, ms: float | None, peaks: dict[str, float | None] | None, precision: str
+) -> float | None:
+    """Achieved FLOP/s of ``gflop`` GFLOP in ``ms`` milliseconds / the peak of ``precision``.
+
+    None where the machine has no (native) peak in that precision or nothing was measured.
+    """
+    peak = (peaks or {}).get(precision)
+    if gflop is None or ms is None:
+        return None
+    return efficiency(gflop * 1e9, ms / 1000, peak)
 
 
 def _inference_mode(call: Callable[[], Any]) -> Callable[[], Any]:
@@ -324,6 +363,7 @@ def benchmark_inference(
     tolerance: float = DEFAULT_TOLERANCE,
     checkpoint: str | Path | None = None,
     num_layers: int = 50,
+    peaks: dict[str, float | None] | None = None,
 ) -> dict[str, Any]:
     """Time the baseline and every inference path; check each path's depth.
 
@@ -341,14 +381,20 @@ def benchmark_inference(
         tolerance: Largest median relative difference of a valid path.
         checkpoint: A monopp checkpoint whose student to use.
         num_layers: ResNet depth of the stand-in student.
+        peaks: This device's GEMM peak in GFLOP/s per precision
+            (:func:`monopp.perf.flops.measure_peaks`); None = efficiencies are None.
 
     Returns:
         The ``inference`` section of the benchmark JSON: ``baseline_ms``, ``paths`` (name ->
         ``ms`` (median), ``ratio`` = baseline / path (median of the rounds' ratios),
         ``rel_diff``, ``max_rel_diff``, ``valid``, ``images_per_s``, ``ms_b8``,
-        ``images_per_s_b8``, ``ratio_b8``, ``setup_s``, ``description``, ``notes``),
-        ``best_path``, ``best_ratio``, ``infer_default`` (what
-        ``monopp.infer`` picks), ``skipped`` and the settings.
+        ``images_per_s_b8``, ``ratio_b8``, ``setup_s``, ``description``, ``notes``,
+        ``precision``, ``efficiency`` and ``efficiency_b8`` (achieved FLOP/s / the peak of
+        its precision)), ``best_path``, ``best_ratio``, ``best_efficiency``, ``fp32_path``
+        (the fastest valid float32 path), ``fp32_efficiency``, ``gflop_per_image`` (the
+        deployed forward's), ``baseline_gflop_per_image``, ``baseline_efficiency``,
+        ``peak_gflops``, ``infer_default`` (what ``monopp.infer`` picks), ``skipped`` and
+        the settings.
     """
     device = torch.device(device)
     if model is None:
@@ -376,6 +422,10 @@ def benchmark_inference(
         baseline_diff = median_relative_difference(
             baseline_forward(model)(x1).float(), model(x1).float()
         )
+        # Per image: every counted operation (convolutions, products) is per image, so the
+        # FLOPs of a batch are exactly ``batch`` times these.
+        gflop = count_flops(lambda: model(x1)) / 1e9
+        base_gflop = count_flops(lambda: baseline_forward(model)(x1)) / 1e9
     base_ms = 1000 * statistics.median(times_b1[BASELINE])
     base_b8 = 1000 * statistics.median(times_b8[BASELINE]) if times_b8 else None
     paths: dict[str, dict[str, Any]] = {}
@@ -394,8 +444,12 @@ def benchmark_inference(
             "valid": parity[name]["rel_diff"] <= tolerance,
             "setup_s": candidate.setup_s,
             "notes": candidate.notes,
+            "precision": candidate.precision,
+            "efficiency": path_efficiency(gflop, ms, peaks, candidate.precision),
+            "efficiency_b8": path_efficiency(gflop * batch, ms_b8, peaks, candidate.precision),
         }
     best = best_path(paths)
+    best_fp32 = best_path(paths, "fp32")
     return {
         "device": str(device),
         "height": height,
@@ -411,9 +465,17 @@ def benchmark_inference(
         "baseline_ms_b8": base_b8,
         "baseline_images_per_s_b8": batch * 1000 / base_b8 if base_b8 else None,
         "baseline_rel_diff": baseline_diff,
+        "baseline_efficiency": path_efficiency(base_gflop, base_ms, peaks, "fp32"),
+        "baseline_efficiency_b8": path_efficiency(base_gflop * batch, base_b8, peaks, "fp32"),
+        "gflop_per_image": gflop,
+        "baseline_gflop_per_image": base_gflop,
+        "peak_gflops": dict(peaks) if peaks else None,
         "paths": paths,
         "best_path": best,
         "best_ratio": paths[best]["ratio"] if best else None,
+        "best_efficiency": paths[best]["efficiency"] if best else None,
+        "fp32_path": best_fp32,
+        "fp32_efficiency": paths[best_fp32]["efficiency"] if best_fp32 else None,
         "infer_default": _infer_default(paths, device),
         "skipped": skipped,
     }

@@ -15,6 +15,7 @@ from typing import Any
 import torch
 
 __all__ = [
+    "SUPERSEDED",
     "TARGETS",
     "cpu_flags",
     "evaluate_targets",
@@ -24,14 +25,33 @@ __all__ = [
 ]
 
 TARGETS = {
+    "fp32_efficiency_min": 0.7,
+    "stage1_overhead_max": 1.15,
+    "stage3_overhead_max": 1.15,
+    "loader_ratio_min": 1.5,
+    "rel_diff_max": 0.01,
     "inference_best_ratio_min": 3.0,
     "stage1_ratio_max": 2.3,
     "stage3_ratio_max": 1.5,
-    "loader_ratio_min": 1.5,
-    "rel_diff_max": 0.01,
 }
-"""The issue's targets: fastest path >= 3x the baseline; stage 1 <= 2.3x and stage 3 <= 1.5x
-the baseline step; loader >= 1.5x what training consumes; every path within 1 % of fp32."""
+"""The targets. "Done when" (relative to this machine, so they hold on any CPU): the fastest
+valid float32 inference path reaches >= 70 % of the machine's float32 GEMM peak; each stage's
+overhead (time ratio / FLOP ratio to the baseline step) is <= 1.15; the loader delivers
+>= 1.5x what training consumes; every path that counts is within 1 % of fp32 (the validity
+tolerance of :mod:`monopp.perf.inference`). Reported only (:data:`SUPERSEDED`): the earlier
+fixed ratios, fastest path >= 3x the baseline and stage 1 <= 2.3x / stage 3 <= 1.5x the
+baseline step."""
+
+SUPERSEDED = {
+    "inference_best_ratio": "fp32_efficiency",
+    "stage1_ratio": "stage1_overhead",
+    "stage3_ratio": "stage3_overhead",
+    "stage3_bf16_ratio": "stage3_overhead",
+}
+"""Fixed-ratio targets kept in the report but not "done when" checks, and what replaced them:
+a speed-up over a float32 baseline depends on whether the CPU has bf16 matrix units (an
+AVX2-only CPU has no faster precision to switch to), and a fixed step ratio includes the
+method's own extra FLOPs (stage 1's FLOP ratio alone is above 2.3)."""
 
 _MATRIX_FLAGS = ("avx512_bf16", "amx_bf16", "amx_tile", "amx_int8", "avx512_fp16", "avx512f")
 
@@ -60,7 +80,7 @@ def _cpu_model() -> str:
 
 def machine_info() -> dict[str, Any]:
     """What the numbers were measured on."""
-    from monopp.inference import cpu_has_bf16
+    from monopp.deploy.paths import cpu_has_bf16
 
     try:
         cores = len(os.sched_getaffinity(0))
@@ -87,28 +107,50 @@ def machine_info() -> dict[str, Any]:
     return info
 
 
+def _target(name: str, value: float, bound: float, at_least: bool) -> dict[str, Any]:
+    entry: dict[str, Any] = {
+        "value": value,
+        "target": f"{'>=' if at_least else '<='} {bound}",
+        "met": value >= bound if at_least else value <= bound,
+        "done_when": name not in SUPERSEDED,
+    }
+    if name in SUPERSEDED:
+        entry["superseded_by"] = SUPERSEDED[name]
+    return entry
+
+
 def evaluate_targets(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """Each target that the result measured: its value, the bound and whether it is met."""
+    """Each target that the result measured: its value, the bound and whether it is met.
+
+    Every entry also says whether it is a "done when" check (``done_when``); the superseded
+    fixed ratios are reported with ``done_when`` false and what replaced them.
+    """
     out: dict[str, dict[str, Any]] = {}
     inf = result.get("inference") or {}
+    if inf.get("fp32_efficiency") is not None:
+        out["fp32_efficiency"] = _target(
+            "fp32_efficiency", inf["fp32_efficiency"], TARGETS["fp32_efficiency_min"], True
+        )
     if inf.get("best_ratio") is not None:
-        bound = TARGETS["inference_best_ratio_min"]
-        out["inference_best_ratio"] = {
-            "value": inf["best_ratio"],
-            "target": f">= {bound}",
-            "met": inf["best_ratio"] >= bound,
-        }
+        out["inference_best_ratio"] = _target(
+            "inference_best_ratio", inf["best_ratio"], TARGETS["inference_best_ratio_min"], True
+        )
     train = result.get("train") or {}
+    for stage in ("stage1", "stage3"):
+        if train.get(f"{stage}_overhead") is not None:
+            out[f"{stage}_overhead"] = _target(
+                f"{stage}_overhead", train[f"{stage}_overhead"],
+                TARGETS[f"{stage}_overhead_max"], False,
+            )  # fmt: skip
     for stage in ("stage1", "stage3", "stage3_bf16"):
         if train.get(f"{stage}_ratio") is not None:
             bound = TARGETS[f"{stage.removesuffix('_bf16')}_ratio_max"]
-            value = train[f"{stage}_ratio"]
-            out[f"{stage}_ratio"] = {"value": value, "target": f"<= {bound}", "met": value <= bound}
+            out[f"{stage}_ratio"] = _target(f"{stage}_ratio", train[f"{stage}_ratio"], bound, False)
     loader = result.get("loader") or {}
     if loader.get("ratio_to_training") is not None:
-        bound = TARGETS["loader_ratio_min"]
-        value = loader["ratio_to_training"]
-        out["loader_ratio"] = {"value": value, "target": f">= {bound}", "met": value >= bound}
+        out["loader_ratio"] = _target(
+            "loader_ratio", loader["ratio_to_training"], TARGETS["loader_ratio_min"], True
+        )
     return out
 
 
@@ -124,16 +166,52 @@ def _pct(value: float | None) -> str:
     return "-" if value is None else f"{100 * value:.2f}%"
 
 
+def _eff(value: float | None, precision: str | None) -> str:
+    """An efficiency as "% of the peak (precision)", e.g. "41.3 (fp32)"."""
+    return "-" if value is None else f"{100 * value:.1f} ({precision or 'fp32'})"
+
+
 def _machine_line(m: dict[str, Any]) -> str:
     flags = " ".join(m.get("cpu_flags") or []) or "none"
     gpu = f", GPU {m['gpu']}" if m.get("gpu") else ", no GPU"
     load = m.get("load_average")
     load_text = f", load average {load[0]:.2f}" if load else ""
+    peaks = ""
+    for key, where in (("peak_gflops", "CPU"), ("peak_gflops_cuda", "CUDA")):
+        if m.get(key):
+            n = (m.get("peak_gemm") or {}).get("n_cuda" if where == "CUDA" else "n")
+            measured = ", ".join(
+                f"{v:.0f} {k}" if v is not None else f"- {k} (not native)"
+                for k, v in m[key].items()
+            )
+            peaks += f"; {where} GEMM peak (GFLOP/s, n={n}): {measured}"
     return (
         f"{m['cpu']}, {m['cores']} cores (bf16/AMX flags: {flags}), torch {m['torch']}, "
         f"{m['torch_threads']} threads, onnxruntime {m.get('onnxruntime') or 'absent'}"
-        f"{gpu}{load_text}"
+        f"{gpu}{load_text}{peaks}"
     )
+
+
+def _efficiency_line(inf: dict[str, Any]) -> str:
+    peaks = inf.get("peak_gflops") or {}
+    text = (
+        f"efficiency = achieved conv + matmul FLOP/s (2 per multiply-accumulate; "
+        f"{inf['gflop_per_image']:.2f} GFLOP per image, baseline "
+        f"{inf['baseline_gflop_per_image']:.2f}) / the GEMM peak of the path's precision"
+    )
+    if inf.get("fp32_efficiency") is not None:
+        text += (
+            f"; fastest valid fp32 path {inf['fp32_path']}: {100 * inf['fp32_efficiency']:.1f} % "
+            f"of {peaks.get('fp32', 0):.0f} GFLOP/s"
+        )
+    best = inf.get("best_path")
+    if inf.get("best_efficiency") is not None and best:
+        precision = inf["paths"][best].get("precision", "fp32")
+        text += (
+            f"; fastest valid path {best}: {100 * inf['best_efficiency']:.1f} % of the "
+            f"{precision} peak"
+        )
+    return text
 
 
 def _inference_rows(inf: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
@@ -148,6 +226,8 @@ def _inference_rows(inf: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
         "median rel. diff",
         "valid",
         "setup s",
+        "% peak b1",
+        f"% peak b{inf['batch']}",
     ]
     rows = [
         [
@@ -161,6 +241,8 @@ def _inference_rows(inf: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
             _pct(inf.get("baseline_rel_diff")),
             "-",
             "-",
+            _eff(inf.get("baseline_efficiency"), "fp32"),
+            _eff(inf.get("baseline_efficiency_b8"), "fp32"),
         ]
     ]
     for name, p in sorted(inf["paths"].items(), key=lambda kv: kv[1]["ms"]):
@@ -176,13 +258,18 @@ def _inference_rows(inf: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
                 _pct(p["rel_diff"]),
                 _f(p["valid"]),
                 _f(p.get("setup_s"), 1),
+                _eff(p.get("efficiency"), p.get("precision")),
+                _eff(p.get("efficiency_b8"), p.get("precision")),
             ]
         )
     return header, rows
 
 
 def _train_rows(train: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
-    header = ["size", "batch", "step", "s/step", "x baseline", "samples/s", "peak MiB", "state MiB"]
+    header = [
+        "size", "batch", "step", "s/step", "x baseline", "overhead", "samples/s", "peak MiB",
+        "state MiB",
+    ]  # fmt: skip
     rows = []
     for key, t in train.get("sizes", {}).items():
         for kind in ("baseline", "stage1", "stage3", "stage3_bf16"):
@@ -201,6 +288,7 @@ def _train_rows(train: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
                      "stage3_bf16": "stage 3, frozen teacher in bf16"}[kind],
                     _f(t[f"{kind}_step_s"], 3),
                     ratio,
+                    "1.00" if kind == "baseline" else _f(t.get(f"{kind}_overhead"), 2),
                     _f(t[f"{kind}_samples_per_s"], 2),
                     _f(t.get(f"{kind}_peak_mib"), 0),
                     _f(t.get(f"{kind}_state_mib"), 0),
@@ -251,6 +339,8 @@ def _sections(result: dict[str, Any], table) -> list[str]:
                 f"monopp.infer default: {inf['infer_default']} "
                 f"({inf['paths'].get(inf['infer_default'], {}).get('ratio', 1.0):.2f}x)"
             )
+        if "gflop_per_image" in inf:
+            lines.append(_efficiency_line(inf))
         for name, reason in inf.get("skipped", {}).items():
             lines.append(f"skipped {name}: {reason}")
         for name, p in inf["paths"].items():
@@ -279,12 +369,19 @@ def _sections(result: dict[str, Any], table) -> list[str]:
             lines.append(text)
     targets = result.get("targets") or {}
     if targets:
-        lines += ["", "targets:"]
+        done = {n: t for n, t in targets.items() if t.get("done_when")}
+        met = sum(bool(t["met"]) for t in done.values())
+        lines += [
+            "",
+            f"targets ({met} of {len(done)} done-when checks met):" if done else "targets:",
+        ]
         for name, t in targets.items():
-            lines.append(
-                f"  {name}: {t['value']:.2f} (target {t['target']}): "
-                + ("met" if t["met"] else "NOT met")
+            text = f"  {name}: {t['value']:.2f} (target {t['target']}): " + (
+                "met" if t["met"] else "NOT met"
             )
+            if not t.get("done_when", True):
+                text += f" (reported only, superseded by {t.get('superseded_by')})"
+            lines.append(text)
     for note in result.get("notes", []):
         lines.append(f"note: {note}")
     return lines

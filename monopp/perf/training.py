@@ -37,6 +37,7 @@ from monopp.geometry import warp_with_depth
 from monopp.losses import edge_aware_smoothness, mono_loss
 from monopp.method import MonoPP
 from monopp.networks import DepthDecoder, PoseNet, ResNetEncoder, disp_to_depth
+from monopp.perf.flops import count_flops, overhead
 
 __all__ = [
     "BaselineStep",
@@ -349,15 +350,18 @@ def peak_step_memory(call: Callable[[], Any], device: torch.device | str = "cpu"
 
 
 def step_flops(runner: StepRunner, batch: Batch) -> int:
-    """FLOPs of one step's forward and backward (convolutions and matrix products)."""
-    from torch.utils.flop_counter import FlopCounterMode
+    """FLOPs of one step's forward and backward (convolutions and matrix products).
 
+    Counted as the step runs (:func:`monopp.perf.flops.count_flops`, 2 per multiply-accumulate):
+    a trained network costs its forward plus the gradient convolutions it computes (about 3x
+    its forward), a frozen one run under no_grad its forward only (1x). Adam's update has no
+    convolution or matrix product and is not counted.
+    """
     runner.module.train()
     runner.optimizer.zero_grad(set_to_none=True)
-    with FlopCounterMode(display=False) as counter:
-        runner.loss(batch).backward()
+    flops = count_flops(lambda: runner.loss(batch).backward())
     runner.optimizer.zero_grad(set_to_none=True)
-    return int(counter.get_total_flops())
+    return flops
 
 
 def benchmark_training(
@@ -384,16 +388,17 @@ def benchmark_training(
         layers: ResNet depths of the student, the warping encoder and the pose net.
         memory: Also measure each kind's peak memory (one extra, untimed step each).
         kinds: The step kinds to run ("baseline" is needed for the ratios).
-        flops: Also count each kind's forward + backward FLOPs (an untimed pass each) and
-            their ratios to the baseline: the ratio the step times would have if every
-            FLOP cost the same.
+        flops: Also count each kind's forward + backward FLOPs (an untimed pass each), their
+            ratios to the baseline (the ratio the step times would have if every FLOP cost
+            the same) and each stage's overhead: its time ratio / its FLOP ratio.
 
     Returns:
         {"height", "width", "batch_size", "repeats", "<kind>_step_s", "<kind>_times_s",
         "<stage>_ratio" (stage time / baseline time, the median of the rounds' ratios),
         "<kind>_peak_mib",
         "<kind>_state_mib", "<kind>_samples_per_s", "loss" (per kind, the last value),
-        "flops" ({"<kind>_gflop", "<stage>_ratio"}, with ``flops``)}.
+        "flops" ({"<kind>_gflop", "<stage>_ratio"}, with ``flops``), "<stage>_overhead"
+        (``<stage>_ratio`` / ``flops["<stage>_ratio"]``, with ``flops``)}.
     """
     device = torch.device(device)
     cfg = monopp_config(height, width, *layers)
@@ -437,4 +442,9 @@ def benchmark_training(
             out["flops"].update(
                 {f"{n}_ratio": c / counts["baseline"] for n, c in counts.items() if n != "baseline"}
             )
+            for name in counts:
+                if name != "baseline" and f"{name}_ratio" in out:
+                    out[f"{name}_overhead"] = overhead(
+                        out[f"{name}_ratio"], out["flops"][f"{name}_ratio"]
+                    )
     return out

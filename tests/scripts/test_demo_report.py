@@ -155,8 +155,10 @@ def test_kitti_frames_go_through_monopp_infer(runs, tmp_path, capsys):
     assert [f["name"] for f in summary["frames"]] == ["frame0", "frame2"]  # every 2nd
     assert summary["frames"][0]["K"][0][0] == pytest.approx(721.5377 * 248 / 1242, rel=1e-4)
     assert summary["camera_height"]["configured"] == 1.65
+    assert summary["colour_range"] == [3.0, 80.0]  # one fixed scale: the frames compare
     text = (run / "report.md").read_text()
     assert "## Real KITTI frames" in text and "(kitti_infer/frame2_disp.png)" in text
+    assert "one fixed colour scale for every frame, 3 m (brightest) to 80 m (darkest)" in text
     for frame in summary["frames"]:
         assert (run / "report" / f"kitti_{frame['name']}_input.png").is_file()
         assert f"| {format_value(frame['camera_height'])} | " in text

@@ -1,144 +1,39 @@
-"""The deployed student: load it from a checkpoint and predict metric depth.
-
-Evaluation, inference and ONNX export all go through :func:`load_depth_model`, so the model
-settings (encoder depth, size, depth range) always come from the checkpoint itself.
+"""Inference paths: the ways the deployed student runs, and how the fastest valid one is chosen.
 
 How the student runs is an *inference path* (:data:`INFERENCE_PATHS`): plain float32, or
 channels-last memory with BatchNorm folded into the convolutions, optionally under bfloat16
 (CPUs with bf16 matrix units, CUDA) or float16 (CUDA) autocast. :func:`prepare_path` wraps a
-:class:`DepthModel` in a :class:`DepthRunner` that always returns float32 metres, and
-:func:`select_path` picks the first path of :func:`auto_paths` whose depth stays within a
-tolerance of plain float32 on a probe scene (what ``python -m monopp.infer`` runs by default;
-``monopp.benchmark`` measures every path against the Monodepth2-style baseline).
+:class:`~monopp.deploy.model.DepthModel` in a :class:`DepthRunner` that always returns float32
+metres, and :func:`select_path` picks the first path of :func:`auto_paths` whose depth stays
+within a tolerance of plain float32 on a probe scene (what ``python -m monopp.infer`` runs by
+default; ``monopp.benchmark`` measures every path against the Monodepth2-style baseline).
 """
 
 from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
-from pathlib import Path
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
-from monopp.config import Config, config_from_dict
-from monopp.networks import DepthDecoder, ResNetEncoder, disp_to_depth
+from monopp.deploy.model import DepthModel
+from monopp.networks import disp_to_depth
 from monopp.networks.precision import Float32
-from monopp.utils.checkpoint import CheckpointError, load_checkpoint
 
 __all__ = [
     "DEFAULT_TOLERANCE",
     "INFERENCE_PATHS",
-    "DepthModel",
     "DepthRunner",
     "InferencePath",
     "auto_paths",
     "cpu_has_bf16",
     "fold_batchnorm",
-    "load_depth_model",
     "median_relative_difference",
     "prepare_path",
     "probe_images",
     "select_path",
 ]
-
-
-class DepthModel(nn.Module):
-    """ResNet encoder + depth decoder: an RGB image in [0, 1] to depth in metres.
-
-    Only the full-resolution output is computed (the training-time scales 1-3 are skipped).
-
-    Args:
-        num_layers: ResNet depth of the encoder.
-        min_depth: depth at disparity 1 (metres).
-        max_depth: depth at disparity 0 (metres).
-        height: the input height the model was trained at.
-        width: the input width the model was trained at.
-        num_scales: decoder heads the checkpoint has (only scale 0 is evaluated).
-    """
-
-    def __init__(
-        self,
-        num_layers: int,
-        min_depth: float,
-        max_depth: float,
-        height: int,
-        width: int,
-        num_scales: int = 4,
-    ):
-        super().__init__()
-        self.mono_encoder = ResNetEncoder(num_layers, "none")
-        self.depth_decoder = DepthDecoder(
-            self.mono_encoder.num_ch_enc, scales=tuple(range(num_scales))
-        )
-        self.min_depth, self.max_depth = float(min_depth), float(max_depth)
-        self.height, self.width = int(height), int(width)
-
-    def disparity(self, image: Tensor) -> Tensor:
-        """[B,3,H,W] -> sigmoid disparity [B,1,H,W] at the input size."""
-        disp = self.depth_decoder(self.mono_encoder(image), scales=(0,))[0]
-        if disp.shape[-2:] != image.shape[-2:]:
-            disp = F.interpolate(disp, size=image.shape[-2:], mode="bilinear", align_corners=False)
-        return disp
-
-    def forward(self, image: Tensor) -> Tensor:
-        """[B,3,H,W] RGB in [0, 1] -> depth [B,1,H,W] in metres."""
-        return disp_to_depth(self.disparity(image), self.min_depth, self.max_depth)
-
-
-def load_depth_model(
-    path: str | Path, device: str | torch.device = "cpu"
-) -> tuple[DepthModel, Config]:
-    """The student of a monopp checkpoint, in eval mode, and the run's config.
-
-    Raises:
-        CheckpointError: the file is not a readable monopp checkpoint or lacks the student.
-    """
-    state = load_checkpoint(path, map_location="cpu")
-    try:
-        cfg = config_from_dict(state["config"])
-    except Exception as exc:  # noqa: BLE001 - any config problem means the same here
-        raise CheckpointError(f"checkpoint '{path}' holds an unreadable config: {exc}") from None
-    m = cfg.model
-    model = DepthModel(
-        m.mono_encoder_layers,
-        m.min_depth,
-        m.max_depth,
-        cfg.data.height,
-        cfg.data.width,
-        num_scales=m.num_scales,
-    )
-    if not isinstance(state.get("model"), dict):
-        raise CheckpointError(f"checkpoint '{path}' holds no model weights")
-    weights = {
-        k: v for k, v in state["model"].items() if k.startswith(("mono_encoder.", "depth_decoder."))
-    }
-    try:
-        missing, unexpected = model.load_state_dict(weights, strict=False)
-    except RuntimeError as exc:  # tensors of the wrong shape: weights of another config
-        first = str(exc).strip().splitlines()[-1].strip()
-        raise CheckpointError(
-            f"checkpoint '{path}' does not match its config's {m.mono_encoder_layers}-layer "
-            f"student (model.mono_encoder_layers, model.num_scales): {first}"
-        ) from None
-    if missing or unexpected:
-        raise CheckpointError(
-            f"checkpoint '{path}' does not match a {m.mono_encoder_layers}-layer student "
-            f"(missing {len(missing)} tensors, e.g. {missing[:2]})"
-        )
-    # which training state this is, and how it was chosen (best.pt: trainer's selection record)
-    model.checkpoint_info = {
-        "epoch": state.get("epoch"),
-        "epoch_step": state.get("epoch_step"),
-        "step": state.get("step"),
-        "selection": state.get("selection"),
-    }
-    return model.to(device).eval(), cfg
-
-
-# ----------------------------------------------------------------------------------------------
-# Inference paths
 
 DEFAULT_TOLERANCE = 0.01
 """Largest median relative depth difference to plain float32 a path may have (1 %)."""

@@ -1,0 +1,150 @@
+"""FLOP counts, the machine's own matrix-multiply peak, and the efficiency figures built on them.
+
+* :func:`count_flops`: the convolution and matrix-product FLOPs of a call, as
+  ``torch.utils.flop_counter.FlopCounterMode`` counts them (2 FLOPs per multiply-accumulate;
+  convolutions and their backward, ``mm`` / ``addmm`` / ``bmm`` / ``baddbmm`` and attention;
+  element-wise work, pooling, ``grid_sample`` and normalisation are not counted).
+* :func:`gemm_gflops` / :func:`measure_peaks`: the best-of-a-few GFLOP/s of one plain square
+  ``torch.mm`` (2 n^3 FLOPs) at the current torch thread count, per precision: what this
+  machine's BLAS / oneDNN reaches on the friendliest possible workload.
+* :func:`efficiency`: achieved FLOP/s of a timed call against such a peak.
+* :func:`overhead`: a time ratio divided by the FLOP ratio of the same two calls, the part of
+  a cost that the FLOP count (the method) does not explain.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+__all__ = [
+    "PRECISIONS",
+    "count_flops",
+    "efficiency",
+    "gemm_gflops",
+    "measure_peaks",
+    "overhead",
+    "precision_name",
+]
+
+PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
+"""Precision names of the results, with their dtypes."""
+
+
+def precision_name(dtype: torch.dtype | None) -> str:
+    """The result name of a compute dtype: "fp32" (also for None), "bf16" or "fp16"."""
+    if dtype is None:
+        return "fp32"
+    for name, value in PRECISIONS.items():
+        if value == dtype:
+            return name
+    raise ValueError(f"no precision name for {dtype}")
+
+
+def count_flops(call: Callable[[], Any]) -> int:
+    """Convolution + matrix-product FLOPs (2 per multiply-accumulate) that ``call`` runs.
+
+    Whatever ``call`` does is counted as it runs, forward and backward alike: a backward pass
+    inside ``call`` adds the gradient convolutions and products it actually computes (about
+    twice the forward's for a trained network, none for one run under ``no_grad``).
+    """
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        call()
+    return int(counter.get_total_flops())
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def gemm_gflops(
+    n: int = 2048,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str = "cpu",
+    repeats: int = 3,
+    min_seconds: float = 0.02,
+) -> float:
+    """GFLOP/s of a square n x n ``torch.mm`` in ``dtype``, the best of ``repeats`` timings.
+
+    One untimed call first (library initialisation, page faults of the output); each timing
+    then runs enough back-to-back calls to last about ``min_seconds`` (one call at the
+    benchmark's sizes), so tiny matrices are timed above the clock's resolution too.
+    FLOPs = 2 n^3 per call; the result is computed at the current ``torch.get_num_threads()``.
+    """
+    if n < 1 or repeats < 1:
+        raise ValueError(f"n and repeats must be >= 1, got {n} and {repeats}")
+    device = torch.device(device)
+    generator = torch.Generator().manual_seed(0)
+    a = torch.randn(n, n, generator=generator).to(device=device, dtype=dtype)
+    b = torch.randn(n, n, generator=generator).to(device=device, dtype=dtype)
+    out = torch.empty(n, n, device=device, dtype=dtype)
+    with torch.inference_mode():
+        torch.mm(a, b, out=out)
+        _sync(device)
+        start = time.perf_counter()
+        torch.mm(a, b, out=out)
+        _sync(device)
+        first = max(time.perf_counter() - start, 1e-9)
+        calls = max(1, min(100_000, math.ceil(min_seconds / first)))
+        best = math.inf
+        for _ in range(repeats):
+            _sync(device)
+            start = time.perf_counter()
+            for _ in range(calls):
+                torch.mm(a, b, out=out)
+            _sync(device)
+            best = min(best, (time.perf_counter() - start) / calls)
+    return 2 * n**3 / max(best, 1e-12) / 1e9
+
+
+def measure_peaks(
+    device: torch.device | str = "cpu", n: int = 2048, repeats: int = 3
+) -> dict[str, float | None]:
+    """This machine's GEMM peak in GFLOP/s per precision (:func:`gemm_gflops`).
+
+    CPU: ``{"fp32", "bf16"}``, bf16 only where the CPU computes it natively
+    (:func:`monopp.deploy.paths.cpu_has_bf16`; elsewhere oneDNN emulates it and a "peak"
+    would measure the emulation), else None. CUDA: ``{"fp32", "bf16", "fp16"}`` (bf16 None
+    where the GPU lacks it); fp32 under torch's current matmul precision (TF32 off by default).
+    """
+    from monopp.deploy.paths import cpu_has_bf16
+
+    device = torch.device(device)
+    if device.type == "cuda":
+        kinds = {"fp32": True, "bf16": torch.cuda.is_bf16_supported(), "fp16": True}
+    else:
+        kinds = {"fp32": True, "bf16": cpu_has_bf16()}
+    return {
+        name: gemm_gflops(n, PRECISIONS[name], device, repeats) if native else None
+        for name, native in kinds.items()
+    }
+
+
+def efficiency(
+    flops: float | None, seconds: float | None, peak_gflops: float | None
+) -> float | None:
+    """Achieved FLOP/s (``flops`` / ``seconds``) as a fraction of ``peak_gflops`` GFLOP/s.
+
+    None where any of the three is missing or not positive (no native peak, nothing timed).
+    """
+    if not flops or not seconds or not peak_gflops or seconds <= 0 or peak_gflops <= 0:
+        return None
+    return flops / seconds / (peak_gflops * 1e9)
+
+
+def overhead(time_ratio: float | None, flop_ratio: float | None) -> float | None:
+    """(time of A / time of B) / (FLOPs of A / FLOPs of B): 1 = A costs exactly its extra FLOPs.
+
+    Above 1, A spends more per FLOP than B (un-fused element-wise work, memory traffic, ops
+    the FLOP count leaves out); None where either ratio is missing or not positive.
+    """
+    if not time_ratio or not flop_ratio or time_ratio <= 0 or flop_ratio <= 0:
+        return None
+    return time_ratio / flop_ratio

@@ -1,8 +1,9 @@
 """Two DDP processes on CPU (gloo): the replicas stay identical step after step."""
 
+import pytest
 import torch
-import torch.multiprocessing as mp
-from ddp_helpers import free_port, join
+from conftest import TINY_CONFIG
+from ddp_helpers import free_port, join, spawn
 
 
 def _worker(rank: int, port: int, out: str) -> None:
@@ -14,9 +15,7 @@ def _worker(rank: int, port: int, out: str) -> None:
     from monopp.utils.distributed import shutdown_distributed
 
     dist = join(rank, port, timeout_s=120)
-    cfg = load_config(
-        ["configs/synthetic_tiny.yaml"], ["model.num_scales=1", "train.val_every_epochs=0"]
-    )
+    cfg = load_config([TINY_CONFIG], ["model.num_scales=1", "train.val_every_epochs=0"])
     data = SceneSamples(n=2, first_seed=rank)  # each rank sees different images
     trainer = Trainer(cfg, data, dist=dist)
     for epoch in (0, 1):
@@ -29,8 +28,9 @@ def _worker(rank: int, port: int, out: str) -> None:
     shutdown_distributed()
 
 
+@pytest.mark.slow  # ~20 s of CPU: 2 processes
 def test_ddp_two_processes_keep_identical_parameters(tmp_path):
-    mp.spawn(_worker, args=(free_port(), str(tmp_path)), nprocs=2, join=True)
+    spawn(_worker, args=(free_port(), str(tmp_path)), nprocs=2)
     a = torch.load(tmp_path / "rank0.pt")
     b = torch.load(tmp_path / "rank1.pt")
     assert a.keys() == b.keys()
@@ -42,7 +42,7 @@ def test_ddp_two_processes_keep_identical_parameters(tmp_path):
     from monopp.method import MonoPP
     from monopp.utils.seed import seed_everything
 
-    cfg = load_config(["configs/synthetic_tiny.yaml"], ["model.num_scales=1"])
+    cfg = load_config([TINY_CONFIG], ["model.num_scales=1"])
     seed_everything(cfg.train.seed)
     init = MonoPP(cfg).state_dict()
     changed = {k for k, v in init.items() if v.is_floating_point() and not torch.equal(a[k], v)}

@@ -83,23 +83,65 @@ def assert_resumed_to_the_end(run: Path, out: str, at_step: int, before: dict[in
     assert not list((run / "checkpoints").glob(".*.tmp"))
 
 
+STOP_AFTER_STEP_3 = """
+import os, signal, sys
+from monopp import trainer
+
+log_step = trainer.Trainer._log_step
+
+def log_and_stop(self, result):
+    log_step(self, result)  # written and flushed
+    if self.step == 3:  # after the step-2 checkpoint, before the end of epoch 0 writes one
+        os.kill(os.getpid(), signal.SIGSTOP)
+
+trainer.Trainer._log_step = log_and_stop
+from monopp.train import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def wait_until_stopped(proc: subprocess.Popen, timeout_s: float) -> None:
+    """Block until ``proc`` is stopped (SIGSTOP); fail if it exits first or never stops.
+
+    ``waitid`` with WNOWAIT only looks: the process stays for Popen to reap.
+    """
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        info = os.waitid(os.P_PID, proc.pid, os.WSTOPPED | os.WEXITED | os.WNOHANG | os.WNOWAIT)
+        if info is not None and info.si_code == os.CLD_STOPPED:
+            return
+        if info is not None:  # exited or was killed
+            pytest.fail(f"training exited with {proc.wait()} before stopping after step 3")
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    pytest.fail(f"training did not reach step 3 within {timeout_s} s")
+
+
 def test_kill_9_mid_epoch_loses_at_most_the_steps_since_the_checkpoint(world, tmp_path, capsys):
+    """kill -9 one step after the step-2 checkpoint, at a point fixed by the run itself (it
+    stops itself with SIGSTOP; the kill comes from outside): no race with the machine's speed."""
     run = tmp_path / "run"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "monopp.train", *train_args(world, run)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=REPO, env=ENV,
-    )  # fmt: skip
-    last = run / "checkpoints" / "last.pt"  # appears whole: written aside, then renamed
-    deadline = time.time() + 240
-    while not last.exists() and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.01)
-    proc.send_signal(signal.SIGKILL)  # right after the step-2 checkpoint, inside epoch 0
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == -signal.SIGKILL, err.decode()[-2000:]
+    with open(tmp_path / "stderr.txt", "wb") as stderr:  # a file: a full pipe cannot block it
+        proc = subprocess.Popen(
+            [sys.executable, "-c", STOP_AFTER_STEP_3, *train_args(world, run)],
+            stdout=subprocess.DEVNULL, stderr=stderr, cwd=REPO, env=ENV,
+        )  # fmt: skip
+        try:
+            wait_until_stopped(proc, timeout_s=300)
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    err = (tmp_path / "stderr.txt").read_bytes().decode(errors="replace")
+    assert proc.returncode == -signal.SIGKILL, err[-2000:]
+    last = run / "checkpoints" / "last.pt"
     done = log(run)
     state = load_checkpoint(last)  # the last checkpoint loads
     assert (state["step"], state["epoch"], state["epoch_step"]) == (EVERY, 0, EVERY)
-    assert 0 <= len(done) - state["step"] <= EVERY  # at most the steps since it are lost
+    assert [r["step"] for r in done] == [1, 2, 3]  # step 3 is lost: after the checkpoint
     lost = {r["step"]: r["loss"] for r in done if r["step"] > state["step"]}
     assert_resumed_to_the_end(run, resume(run, capsys), state["step"], lost)
 
@@ -256,7 +298,6 @@ def test_a_dead_or_hung_ddp_worker_stops_the_run_with_a_clear_message(world, tmp
     timeout_s = 10
     port = _free_port()
     procs = []
-    start = time.time()
     for rank in (0, 1):
         env = {**ENV, "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port), "RANK": str(rank),
                "LOCAL_RANK": str(rank), "WORLD_SIZE": "2", "FAULT": fault}  # fmt: skip
@@ -278,11 +319,11 @@ def test_a_dead_or_hung_ddp_worker_stops_the_run_with_a_clear_message(world, tmp
             if proc.poll() is None:
                 proc.kill()
             proc.communicate()
-    elapsed = time.time() - start
     lines = [line.rsplit("\r", 1)[-1] for line in err.split("\n")]
     lines = [line for line in lines if line.strip()]
     assert procs[0].returncode == 1, err[-3000:]
     assert len(lines) == 1 and "Traceback" not in err, err[-3000:]
     assert lines[0].startswith("monopp.train: error: distributed training failed on rank 0 of 2")
     assert f"train.ddp_timeout_s = {timeout_s} s" in lines[0]
-    assert elapsed < 150
+    # No wall-clock bound here (it flakes on a loaded machine): communicate's timeout above
+    # is the hang guard, and the message names train.ddp_timeout_s as what ended the run.

@@ -10,6 +10,7 @@ import dataclasses
 
 import pytest
 import torch
+from conftest import TINY_CONFIG
 from synthetic_samples import scene_sample
 from torch import nn
 
@@ -46,7 +47,7 @@ def model_with_motion(cfg):
 
 def config(*overrides):
     return load_config(
-        ["configs/synthetic_tiny.yaml"],
+        [TINY_CONFIG],
         [
             "model.num_scales=4",
             "model.initial_depth=10.0",

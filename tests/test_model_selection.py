@@ -6,8 +6,7 @@ from pathlib import Path
 
 import pytest
 import torch
-import torch.multiprocessing as mp
-from ddp_helpers import free_port, join
+from ddp_helpers import free_port, join, spawn
 from synthetic_samples import SceneSamples
 
 from monopp.batch import collate
@@ -71,6 +70,7 @@ def test_ground_truth_selection_only_when_asked_and_said(data, tmp_path, capsys)
     assert selection["value"] == pytest.approx(best_epoch["val"]["metric/abs_rel"])
 
 
+@pytest.mark.slow  # ~18 s of CPU: 6 epochs
 def test_epochs_without_validation_are_never_selected(data, tmp_path):
     train, val = data
     # validation every 2nd epoch: epoch 0 (a training loss only) can never be best.pt
@@ -134,7 +134,7 @@ def _validate_worker(rank: int, port: int, out: str) -> None:
 
 
 def test_validation_collectives_match_across_ranks_when_one_rank_has_no_data(data, tmp_path):
-    mp.spawn(_validate_worker, args=(free_port(), str(tmp_path)), nprocs=2, join=True)
+    spawn(_validate_worker, args=(free_port(), str(tmp_path)), nprocs=2)
     r0 = torch.load(tmp_path / "rank0.pt", weights_only=False)
     r1 = torch.load(tmp_path / "rank1.pt", weights_only=False)
     assert r0["calls"] == r1["calls"] == [(len(VALIDATION_KEYS), 2)]
@@ -179,8 +179,9 @@ def _skip_worker(rank: int, port: int, out: str) -> None:
     shutdown_distributed()
 
 
+@pytest.mark.slow  # ~17 s of CPU: 2 processes
 def test_a_non_finite_forward_on_one_rank_skips_the_step_on_every_rank(tmp_path):
-    mp.spawn(_skip_worker, args=(free_port(), str(tmp_path)), nprocs=2, join=True)
+    spawn(_skip_worker, args=(free_port(), str(tmp_path)), nprocs=2)
     r0 = torch.load(tmp_path / "rank0.pt", weights_only=False)
     r1 = torch.load(tmp_path / "rank1.pt", weights_only=False)
     assert r0["skipped"] and r1["skipped"]

@@ -14,6 +14,7 @@ import time
 
 import pytest
 import torch
+from conftest import TINY_CONFIG
 from synthetic_samples import scene_sample
 from torch import nn
 
@@ -30,7 +31,7 @@ TEACHER_TERMS = ("res", "pp", "consist")
 
 
 def config(*overrides):
-    return load_config(["configs/synthetic_tiny.yaml"], [*TINY, *overrides])
+    return load_config([TINY_CONFIG], [*TINY, *overrides])
 
 
 class FixedMotion(nn.Module):

@@ -3,6 +3,7 @@
 import json
 
 import pytest
+from conftest import CONFIGS, TINY_CONFIG
 
 from monopp.train import main
 
@@ -22,7 +23,7 @@ def paths(tmp_path):
 
 def test_train_writes_a_run_and_resumes(paths, capsys):
     data, run = paths
-    args = ["--config", "configs/synthetic_tiny.yaml", "--run-dir", str(run), *TINY, *data]
+    args = ["--config", str(TINY_CONFIG), "--run-dir", str(run), *TINY, *data]
     assert main(args) == 0
     for name in ("config.yaml", "train_log.jsonl", "checkpoints/last.pt"):
         assert (run / name).is_file(), name
@@ -46,7 +47,7 @@ def test_train_writes_a_run_and_resumes(paths, capsys):
                 "--resume",
                 str(run),
                 "--config",
-                "configs/synthetic_tiny.yaml",
+                str(TINY_CONFIG),
                 *TINY,
                 *data,
                 "model.flow_max=50",
@@ -61,7 +62,7 @@ def test_train_bad_paths_exit_2_with_one_line(tmp_path, capsys):
     missing = tmp_path / "nothing"
     args = [
         "--config",
-        "configs/kitti_monopp.yaml",
+        str(CONFIGS / "kitti_monopp.yaml"),
         f"data.data_path={missing}",
         f"data.splits_dir={missing}",
         "--run-dir",

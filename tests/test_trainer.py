@@ -2,6 +2,7 @@ import math
 
 import pytest
 import torch
+from conftest import TINY_CONFIG
 from synthetic_samples import SceneSamples, scene_sample
 
 from monopp.batch import collate
@@ -13,7 +14,7 @@ FAST = ["model.num_scales=1", "train.log_every_steps=1", "train.val_every_epochs
 
 
 def config(*overrides):
-    return load_config(["configs/synthetic_tiny.yaml"], [*FAST, *overrides])
+    return load_config([TINY_CONFIG], [*FAST, *overrides])
 
 
 @pytest.fixture(scope="module")
@@ -29,19 +30,51 @@ def test_every_stage_runs_freezes_the_teacher_and_checkpoints(samples, tmp_path)
     cfg = config("model.num_scales=2", "train.image_log_every_steps=2")
     trainer = Trainer(cfg, samples, run_dir=tmp_path / "run")
     seen = {}
+    changes = {}  # stage -> per step: which networks' weights the step changed
     original = trainer.train_step
+    model = trainer.model
 
     def spy(batch):
+        nets = {"flowscale": model.flowscale, "warp_encoder": model.warp_encoder,
+                "mono_encoder": model.mono_encoder}  # fmt: skip
+        if model.frozen_mono_encoder is not None:
+            nets["snapshot"] = model.frozen_mono_encoder
+            if not changes.get("distill"):  # the first step after the freeze
+                seen["snapshot_at_freeze"] = params(model.frozen_mono_encoder)
+                seen["student_at_freeze"] = params(model.mono_encoder)
+        before = {name: params(net) for name, net in nets.items()}
         result = original(batch)
         seen.setdefault(result.stage, []).append(result)
-        if result.stage == "homography" and "teacher" not in seen:
-            seen["teacher"] = params(trainer.model.flowscale), params(trainer.model.warp_encoder)
+        step = {}
+        for name, net in nets.items():
+            weights = dict(net.named_parameters())
+            diff = [k for k, v in before[name].items() if not torch.equal(v, net.state_dict()[k])]
+            step[name] = any(k in weights for k in diff)  # a weight moved
+            step[f"{name} state"] = bool(diff)  # a weight or a buffer (BatchNorm statistics)
+        changes.setdefault(result.stage, []).append(step)
         return result
 
     trainer.train_step = spy
     trainer.fit()
     steps_in_fit = trainer.step
     assert set(seen) >= {"warmup", "homography", "distill"}
+    # Stages 1-2 train the teacher: every step moves the flowscale decoder's weights, and
+    # every step but the run's first the warping encoder's (the flow heads start at zero
+    # weights, so the first step's gradient stops at them).
+    teacher_steps = changes["warmup"] + changes["homography"]
+    assert changes["warmup"] and changes["homography"]
+    assert all(c["flowscale"] for c in teacher_steps), teacher_steps
+    assert all(c["warp_encoder"] for c in teacher_steps[1:]), teacher_steps
+    # Stage 3: the teacher and the mono-encoder snapshot it reads stay put, step after step,
+    # while the student's encoder keeps training; the snapshot was the student at the freeze.
+    assert changes["distill"]
+    for c in changes["distill"]:
+        frozen = ("flowscale state", "warp_encoder state", "snapshot state")
+        assert not any(c[name] for name in frozen) and c["mono_encoder"], c
+    at_freeze, student = seen["snapshot_at_freeze"], seen["student_at_freeze"]
+    assert at_freeze.keys() == student.keys()
+    assert all(torch.equal(at_freeze[k], student[k]) for k in student)
+    assert any(not torch.equal(v, model.mono_encoder.state_dict()[k]) for k, v in student.items())
     for name in ("warmup", "homography", "distill"):
         assert all(math.isfinite(r.loss) and not r.skipped for r in seen[name])
     assert seen["warmup"][0].terms["res"] > 0 and seen["homography"][0].terms["homo"] > 0
@@ -178,6 +211,7 @@ def test_nan_batch_is_skipped_and_named_then_training_stops(samples):
             trainer.train_step(collate([bad, samples[1]]))
 
 
+@pytest.mark.slow  # ~20 s of CPU: 41 training steps
 def test_overfit_one_batch_photometric_loss_halves():
     torch.manual_seed(0)
     data = SceneSamples(n=2, width=128, height=64)
@@ -190,6 +224,7 @@ def test_overfit_one_batch_photometric_loss_halves():
     assert last < 0.5 * first
 
 
+@pytest.mark.slow  # ~25 s of CPU: 5 steps, bf16 emulated on CPU
 def test_same_seed_same_losses_and_bf16_trains(samples):
     batch = collate([samples[0], samples[1]])
     runs = []

@@ -36,14 +36,23 @@ def write_split(path: Path, lines) -> Path:
     return path
 
 
-def write_calib(date_dir: Path, K: np.ndarray, size: tuple[int, int]) -> None:
-    """A minimal calib_cam_to_cam.txt with P_rect_02/03 = [K | 0] and S_rect_0x = size (W, H)."""
+def write_calib(
+    date_dir: Path, K: np.ndarray, size: tuple[int, int], K_right: np.ndarray | None = None
+) -> None:
+    """A minimal calib_cam_to_cam.txt with P_rect_02 = [K | 0] and S_rect_0x = size (W, H).
+
+    P_rect_03 = [K | 0] too, or with ``K_right`` a distinct right camera [K_right | t], t the
+    0.54 m stereo baseline times fx as in KITTI (the loaders read the 3 x 3 part only).
+    """
     date_dir.mkdir(parents=True, exist_ok=True)
-    P = np.hstack([K, np.zeros((3, 1))])
+    right = np.hstack([K, np.zeros((3, 1))])
+    if K_right is not None:
+        right = np.hstack([K_right, [[-0.54 * K_right[0, 0]], [0.0], [0.0]]])
+    P = {"02": np.hstack([K, np.zeros((3, 1))]), "03": right}
     rows = ["calib_time: 01-Jan-2011 00:00:00", "R_rect_00: 1 0 0 0 1 0 0 0 1"]
     for cam in ("02", "03"):
         rows.append(f"S_rect_{cam}: {size[0]:e} {size[1]:e}")
-        rows.append(f"P_rect_{cam}: " + " ".join(f"{v:e}" for v in P.ravel()))
+        rows.append(f"P_rect_{cam}: " + " ".join(f"{v:e}" for v in P[cam].ravel()))
     (date_dir / "calib_cam_to_cam.txt").write_text("\n".join(rows) + "\n")
 
 

@@ -4,7 +4,20 @@ import math
 import numpy as np
 import pytest
 import torch
-from kitti_layout import CX, CY, DRIVE, FX, real_kitti, tiny_kitti, write_extras, write_split
+from conftest import require_shared
+from kitti_layout import (
+    CALIB,
+    CX,
+    CY,
+    DRIVE,
+    FX,
+    SEQ40,
+    real_kitti,
+    tiny_kitti,
+    write_calib,
+    write_extras,
+    write_split,
+)
 from PIL import Image
 
 from monopp.batch import collate
@@ -15,8 +28,10 @@ from monopp.geometry import axis_angle_to_matrix, make_pose, road_normal
 
 
 @pytest.fixture
-def seq40(tmp_path, shared_dir):
-    real_kitti(tmp_path, shared_dir)
+def seq40(tmp_path):
+    frames = [SEQ40 / f"{k:010d}.png" for k in range(40)]
+    calib = [CALIB / name for name in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt")]
+    real_kitti(tmp_path, require_shared(*frames, *calib))  # a partial ../shared skips
     return tmp_path
 
 
@@ -203,17 +218,24 @@ def test_camera_json_in_the_date_folder_without_calib(tmp_path):
 
 
 def test_right_camera_uses_image_03_and_p_rect_03(tmp_path):
-    tiny_kitti(tmp_path, frames=3)
+    images = tiny_kitti(tmp_path, frames=3)
     (tmp_path / DRIVE / "image_02").rename(tmp_path / DRIVE / "image_03")
+    # distinct left and right cameras (as in KITTI), each calibrated at 80 x 48, twice the frames
+    left = np.array([[60.0, 0, 39.5], [0, 62.0, 23.5], [0, 0, 1]])
+    right = np.array([[70.0, 0, 41.5], [0, 72.0, 21.5], [0, 0, 1]])
+    write_calib(tmp_path / DRIVE.split("/")[0], left, (80, 48), K_right=right)
     s = dataset(tmp_path, [f"{DRIVE} 1 r"], height=24, width=40, intrinsics="calib", flip_prob=0)[0]
     assert s.target.shape == (3, 24, 40)
+    assert torch.equal(s.target, torch.from_numpy(images[1]).permute(2, 0, 1).float() / 255)
+    # P_rect_03 scaled from 80 x 48 to 40 x 24 (pixel centres at integers: c' = (c + 0.5) s - 0.5)
+    expected = torch.tensor([[35.0, 0, 20.5], [0, 36.0, 10.5], [0, 0, 1]])
+    assert torch.allclose(s.K, expected, atol=1e-5), s.K
     with pytest.raises(DataError, match="image_02"):
         dataset(tmp_path, [f"{DRIVE} 1 l"], height=24, width=40)[0]
 
 
-def test_calib_and_poses_readers(tmp_path, shared_dir):
-    from kitti_layout import CALIB
-
+def test_calib_and_poses_readers(tmp_path):
+    shared_dir = require_shared(CALIB / "calib_cam_to_cam.txt")
     calib = read_calib_file(shared_dir / CALIB / "calib_cam_to_cam.txt")
     assert calib["calib_time"] == "09-Jan-2012 13:57:47"
     assert calib["P_rect_02"].shape == (12,) and calib["P_rect_02"][0] == FX

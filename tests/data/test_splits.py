@@ -1,6 +1,7 @@
 from collections import Counter
 
 import pytest
+from conftest import require_shared
 
 from monopp.data.splits import (
     SplitError,
@@ -116,8 +117,8 @@ OFFICIAL = {
 
 
 @pytest.mark.parametrize(("name", "count"), OFFICIAL.items())
-def test_shared_split_copies_parse_with_their_line_counts(shared_dir, name, count):
-    path = shared_dir / "splits" / name
+def test_shared_split_copies_parse_with_their_line_counts(name, count):
+    path = require_shared(f"splits/{name}") / "splits" / name
     if name.startswith("cityscapes"):
         items = parse_cityscapes_split(path)
     else:
@@ -125,7 +126,10 @@ def test_shared_split_copies_parse_with_their_line_counts(shared_dir, name, coun
     assert len(items) == count
 
 
-def test_shared_split_facts(shared_dir):
+def test_shared_split_facts():
+    needed = ["eigen/test_files.txt", "eigen_benchmark/test_files.txt",
+              "eigen_zhou/train_files.txt", "cityscapes/test_files.txt"]  # fmt: skip
+    shared_dir = require_shared(*(f"splits/{name}" for name in needed))
     eigen = parse_kitti_split(shared_dir / "splits" / "eigen" / "test_files.txt")
     assert {i.side for i in eigen} == {"l"} and sum(i.frame == 0 for i in eigen) == 22
     assert len({i.folder for i in eigen}) == 28

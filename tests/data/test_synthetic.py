@@ -6,7 +6,6 @@ import json
 import math
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import cv2
@@ -275,11 +274,8 @@ def test_textures_are_not_flat(busy_scene):
     assert grey[road].std() > 0.02 and dx.mean() > 0.005
 
 
-def test_make_scene_is_fast_at_small_sizes():
-    syn.make_scene(W, H, num_frames=1, seed=0)
-    start = time.perf_counter()
-    syn.make_scene(W, H, num_frames=5, seed=1, moving_objects=4, lead_car=True)
-    assert (time.perf_counter() - start) / 5 < 0.1
+# The renderer's speed (ms per frame) is measured by scripts/benchmark_synthetic.py, not here:
+# a wall-clock bound in a test flakes on a loaded machine.
 
 
 @pytest.mark.parametrize(
@@ -556,7 +552,7 @@ def test_cli_refuses_a_non_empty_directory(tmp_path):
         result = subprocess.run(
             [sys.executable, "-m", "monopp.data.synthetic", "--out", str(out), "--width", "16",
              "--height", "8", "--frames", "3", "--sequences", "1", *extra],
-            capture_output=True, text=True, cwd=REPO)
+            capture_output=True, text=True, cwd=REPO, timeout=300)
         assert result.returncode == 2
         assert result.stderr.count("\n") == 1 and "--out" in result.stderr
         assert "Traceback" not in result.stderr

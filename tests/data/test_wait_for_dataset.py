@@ -4,32 +4,49 @@ import threading
 import time
 
 import pytest
+from conftest import TINY_CONFIG
 
 from monopp.config import load_config
 from monopp.data.synthetic import ensure_dataset, wait_for_dataset
 
 
 def tiny(path, *overrides):
-    return load_config(["configs/synthetic_tiny.yaml"], [f"data.data_path={path}", *overrides]).data
+    return load_config([TINY_CONFIG], [f"data.data_path={path}", *overrides]).data
 
 
 def test_a_waiting_rank_returns_once_the_generating_rank_has_finished(tmp_path):
+    """The waiter starts on an empty folder and can only return once the dataset is whole.
+
+    No sleep orders the two: the waiter is started first and is still waiting (it cannot
+    return on an empty folder; its timeout is far away) when generation begins. What it
+    counts right after returning is the whole dataset, whatever the machine's speed.
+    """
     cfg = tiny(tmp_path / "world")
+    seen = {}
 
-    def rank0():
-        time.sleep(0.3)  # the waiting rank starts first and finds nothing
-        ensure_dataset(cfg, quiet=True)
+    def waiting_rank():
+        try:
+            root = wait_for_dataset(cfg, timeout_s=600, poll_s=0.05)
+        except Exception as error:  # reported by the main thread
+            seen["error"] = error
+            return
+        # counted before the main thread goes on: the wait ended once every frame was written
+        seen["root"] = root
+        seen["frames"] = len(list((root / "2011_01_01").glob("*/image_02/data/*.png")))
+        seen["depths"] = len(
+            list((root / "2011_01_01").glob("*/proj_depth/groundtruth/image_02/*.png"))
+        )
 
-    worker = threading.Thread(target=rank0)
-    worker.start()
-    root = wait_for_dataset(cfg, timeout_s=120, poll_s=0.05)
-    # counted before rank 0 is joined: the wait ended only once every frame was written
-    frames = sorted((root / "2011_01_01").glob("*/image_02/data/*.png"))
-    depths = sorted((root / "2011_01_01").glob("*/proj_depth/groundtruth/image_02/*.png"))
-    worker.join()
-    assert root == tmp_path / "world"
-    assert len(frames) == len(depths) == 4 * 6  # every frame of the 4 sequences
-    assert wait_for_dataset(cfg, timeout_s=0) == root  # complete: no wait at all
+    waiter = threading.Thread(target=waiting_rank, daemon=True)
+    waiter.start()
+    waiter.join(timeout=0.2)
+    assert waiter.is_alive() and not seen  # nothing there: it waits (no return, no error)
+    ensure_dataset(cfg, quiet=True)  # rank 0
+    waiter.join(timeout=600)  # a hang guard, not a speed bound
+    assert not waiter.is_alive() and "error" not in seen, seen
+    assert seen["root"] == tmp_path / "world"
+    assert seen["frames"] == seen["depths"] == 4 * 6  # every frame of the 4 sequences
+    assert wait_for_dataset(cfg, timeout_s=0) == seen["root"]  # complete: no wait at all
 
 
 def test_waiting_names_the_folder_when_nothing_appears(tmp_path):
@@ -38,7 +55,8 @@ def test_waiting_names_the_folder_when_nothing_appears(tmp_path):
         ValueError, match=r"no complete synthetic dataset appeared in .*within 0.2 s"
     ):
         wait_for_dataset(tiny(tmp_path / "never"), timeout_s=0.2, poll_s=0.05)
-    assert time.monotonic() - start < 5
+    # It did wait for its timeout (a lower bound holds however slow the machine is).
+    assert time.monotonic() - start >= 0.2
 
 
 def test_a_dataset_with_other_settings_is_an_error_not_a_wait(tmp_path):

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_shared
 from PIL import Image
 
 from monopp.evaluation.kitti_gt import load_gt_npz
@@ -16,8 +17,14 @@ DRIVE = "2011_09_26/2011_09_26_drive_0001_sync"
 
 
 @pytest.fixture
-def kitti_with_lidar(tmp_path, shared_dir):
+def kitti_with_lidar(tmp_path):
     """The real lidar frame laid out as KITTI raw frame 1 of a 2011_09_26 drive."""
+    shared_dir = require_shared(
+        LIDAR / "velodyne" / "0000000001.bin",
+        LIDAR / "image_2" / "0000000001.png",
+        CALIB / "calib_cam_to_cam.txt",
+        CALIB / "calib_velo_to_cam.txt",
+    )
     root = tmp_path / "kitti"
     velo = root / DRIVE / "velodyne_points" / "data"
     image = root / DRIVE / "image_02" / "data"
@@ -158,6 +165,7 @@ def test_bad_choice_exits_2_without_traceback(tmp_path):
         ],
         capture_output=True,
         text=True,
+        timeout=300,
     )
     assert result.returncode == 2 and result.stderr.count("\n") == 1
     assert "invalid choice: 'kitti'" in result.stderr and "Traceback" not in result.stderr

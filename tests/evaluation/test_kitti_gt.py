@@ -3,6 +3,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_shared
 
 from monopp.data.images import DataError
 from monopp.evaluation.kitti_gt import (
@@ -110,7 +111,10 @@ def reference_depth(points, P, shape):
     return depth, int(ok.sum())
 
 
-def test_real_kitti_frame_with_lidar(shared_dir):
+def test_real_kitti_frame_with_lidar():
+    shared_dir = require_shared(
+        VELO, CALIB / "calib_cam_to_cam.txt", CALIB / "calib_velo_to_cam.txt"
+    )
     calib_dir = shared_dir / CALIB
     depth = velodyne_depth_map(calib_dir, shared_dir / VELO, cam=2, vel_depth=True)
     assert depth.shape == (375, 1242)  # S_rect_02

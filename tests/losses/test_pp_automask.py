@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import TINY_CONFIG
 from synthetic_samples import scene_sample
 from torch import nn
 
@@ -56,7 +57,7 @@ class _Forward(nn.Module):
 
 
 def _tiny_model_and_batch(*overrides):
-    cfg = load_config(["configs/synthetic_tiny.yaml"], ["model.num_scales=1", *overrides])
+    cfg = load_config([TINY_CONFIG], ["model.num_scales=1", *overrides])
     torch.manual_seed(0)
     model = MonoPP(cfg)
     model.pose_net = _Forward()

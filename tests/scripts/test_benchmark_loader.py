@@ -2,10 +2,16 @@ import subprocess
 import sys
 from pathlib import Path
 
+from conftest import require_shared
+
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "benchmark_loader.py"
 
 
-def test_benchmark_runs_on_the_shared_frames(shared_dir):
+def test_benchmark_runs_on_the_shared_frames():
+    shared_dir = require_shared(
+        "data/kitti_raw_2011_09_26_image02_seq40/input",
+        "data/kitti_2011_09_26_calib/test_data/kitti/2011_09_26_calib/2011_09_26",
+    )
     result = subprocess.run(
         [
             sys.executable,

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_shared
 from PIL import Image
 from script_modules import SCRIPTS, script_module
 
@@ -185,8 +186,10 @@ def assert_kitti_tree(out):
     )
 
 
-def test_archive_names_from_the_shared_splits_match_kitti(script, shared_dir):
-    splits = shared_dir / "splits"
+def test_archive_names_from_the_shared_splits_match_kitti(script):
+    needed = ["eigen_zhou/train_files.txt", "eigen_zhou/val_files.txt",
+              "eigen/test_files.txt", "kitti_archives_to_download.txt"]  # fmt: skip
+    splits = require_shared(*(f"splits/{name}" for name in needed)) / "splits"
     archives = script.archives_for(
         [splits / "eigen_zhou" / "train_files.txt", splits / "eigen_zhou" / "val_files.txt",
          splits / "eigen" / "test_files.txt"]

@@ -4,6 +4,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import require_shared
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "download_splits.py"
 
@@ -49,7 +50,8 @@ def test_verify_names_every_mismatch(script):
     assert "size mismatch: expected 8 bytes, got 11" in problems[2]
 
 
-def test_from_shared_copies_verified_files(script, shared_dir, tmp_path, capsys):
+def test_from_shared_copies_verified_files(script, tmp_path, capsys):
+    shared_dir = require_shared(*(f"splits/{spec.path}" for spec in script.FILES))
     out = tmp_path / "splits"
     assert script.main(["--out", str(out), "--from-dir", str(shared_dir / "splits")]) == 0
     for spec in script.FILES:
@@ -61,7 +63,8 @@ def test_from_shared_copies_verified_files(script, shared_dir, tmp_path, capsys)
     assert capsys.readouterr().out.count("(already there)") == 7
 
 
-def test_a_corrupted_copy_fails_and_is_not_written(script, shared_dir, tmp_path, capsys):
+def test_a_corrupted_copy_fails_and_is_not_written(script, tmp_path, capsys):
+    shared_dir = require_shared(*(f"splits/{spec.path}" for spec in script.FILES))
     source = tmp_path / "copy"
     for spec in script.FILES:
         (source / spec.path).parent.mkdir(parents=True, exist_ok=True)

@@ -12,7 +12,7 @@ DRIVE = "2011_09_26/2011_09_26_drive_0001_sync"
 
 def run(*args):
     return subprocess.run(
-        [sys.executable, str(SCRIPT), *map(str, args)], capture_output=True, text=True
+        [sys.executable, str(SCRIPT), *map(str, args)], capture_output=True, text=True, timeout=300
     )
 
 

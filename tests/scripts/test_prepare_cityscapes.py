@@ -54,7 +54,7 @@ TARGETS = [f"{city}_000000_{k:06d}" for city in ("aachen", "bochum") for k in ra
 
 def run(*args):
     return subprocess.run(
-        [sys.executable, str(SCRIPT), *map(str, args)], capture_output=True, text=True
+        [sys.executable, str(SCRIPT), *map(str, args)], capture_output=True, text=True, timeout=300
     )
 
 

@@ -686,6 +686,8 @@ class MonoPP(nn.Module):
             o: warp_with_homography(batch.sources_aug[o], homographies[o])[0] for o in batch.offsets
         }
         if not self.teacher_frozen:
+            if not self.cfg.model.teacher_mono_grad:  # the teacher's losses leave the student
+                feats = [f.detach() for f in feats]
             with self._networks():
                 flows = {
                     o: self.flowscale(feats, self.warp_encoder(warped[o]), W) for o in batch.offsets

@@ -138,6 +138,10 @@ class ModelConfig:
         frozen_teacher_precision: "fp32" or "bf16": precision of the frozen teacher's network
             pass in stage 3 (no gradients; its outputs only feed M_static and L_consist).
             "bf16" runs it under bfloat16 autocast (CPUs with AMX/AVX512-BF16, CUDA).
+        teacher_mono_grad: Whether the training teacher's losses (L_res, L_pp, the flow
+            smoothness) train the mono encoder whose features it shares (True, the joint
+            training); False detaches those features, so only L_mono and L_homo's pose path
+            train the student in stages 1-2 and the teacher adapts its own networks.
     """
 
     mono_encoder_layers: ResNetLayers = 50
@@ -155,6 +159,7 @@ class ModelConfig:
     pose_rotation_scale: float = 0.01
     road_normal: Literal["given", "learned", "motion", "depth"] = "given"
     frozen_teacher_precision: Literal["fp32", "bf16"] = "fp32"
+    teacher_mono_grad: bool = True
 
 
 @dataclass(frozen=True)

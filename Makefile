@@ -34,14 +34,14 @@ lint: $(STAMP)
 # make demo: train MonoPP on the synthetic world (generated into data/synthetic at first use,
 # reused afterwards), evaluate it, train and evaluate the control without the teacher and
 # L_homo, and write runs/demo/report.md (with real KITTI frames when ../shared/data has them).
-# The demo model is the paper's "w/o L_consist" row (Table 3): in a CPU-sized budget L_consist
-# moved the student's scale (README "The demo"; scripts/synthetic_study.py measures both).
+# The demo model is the full MonoPP (configs/synthetic_demo.yaml alone), with L_consist at
+# weight 0.1: at weight 1 it moved the student's scale in this budget (README "The demo").
 # Each line below is a command to copy; DEMO_START times the whole demo, install included.
 DEMO_START := $(shell date +%s)
 DEMO_EVAL  := --split synthetic --data-path data/synthetic --scaling both
 
 demo: $(STAMP)
-	$(PY) -m monopp.train --config configs/synthetic_demo.yaml --config configs/ablations/no_consist.yaml --run-dir runs/demo --overwrite
+	$(PY) -m monopp.train --config configs/synthetic_demo.yaml --run-dir runs/demo --overwrite
 	$(PY) -m monopp.evaluate --checkpoint runs/demo/checkpoints/last.pt $(DEMO_EVAL) --output runs/demo
 	$(PY) -m monopp.train --config configs/synthetic_demo.yaml --config configs/ablations/no_teacher.yaml --run-dir runs/demo_control --overwrite
 	$(PY) -m monopp.evaluate --checkpoint runs/demo_control/checkpoints/last.pt $(DEMO_EVAL) --output runs/demo_control

@@ -1,8 +1,6 @@
 # The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages, ~10 min.
 # The dataset is generated into data/synthetic at first use and reused afterwards.
-# This file alone is the full model (the study's last row). `make demo` stacks
-# configs/ablations/no_consist.yaml on it: in this budget L_consist moves the student's
-# scale (README "The demo").
+# This file alone is the full model (the study's last row), what `make demo` trains.
 # Run: python -m monopp.train --config configs/synthetic_demo.yaml [--config configs/ablations/no_consist.yaml]
 #
 # What differs from the paper's KITTI recipe, and why (measured, see README "The demo"):
@@ -17,6 +15,12 @@
 # - initial_depth 3 m everywhere: a wrong, arbitrary start (the scenes' median is ~5x that),
 #   the same for the control run, so neither is metric by initialisation.
 # - num_scales 1: halves the step time on a CPU.
+# - L_consist weight 0.1 (the paper's sum reads as 1): in one distillation epoch from the same
+#   end-of-stage-2 checkpoints of seeds 0, 1, 2, weight 1 moved the test ratio to 1.150, 0.548,
+#   2.193; weight 0.1 to 1.024, 0.797, 1.234; none to 1.041, 0.702, 1.160
+#   (scripts/distill_branch.py, README "The teacher and the distillation, measured"): by the
+#   end of stage 2 the teacher's D_pp is worse than the student's depth on its own pixels
+#   here, and at weight 1 its shape overrules L_mono.
 data:
   dataset: synthetic
   data_path: data/synthetic
@@ -62,6 +66,7 @@ schedule:                    # the paper's 5 / 15 / 5 proportions, shortened
   distill:
     epochs: 1
     homo: 10.0
+    consist: 0.1
 
 train:
   run_dir: runs/demo

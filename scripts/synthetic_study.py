@@ -494,8 +494,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", default="runs/study", metavar="DIR", help="default runs/study")
     parser.add_argument("--only", metavar="NAME[,NAME]", help="rows to run (default: all)")
     parser.add_argument("--overwrite", action="store_true", help="retrain rows that have results")
-    parser.add_argument("--config", default="configs/synthetic_demo.yaml", metavar="YAML")
-    parser.add_argument("--ablations", default="configs/ablations", metavar="DIR")
+    # the repository's files, wherever the command runs from
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    parser.add_argument("--config", default=str(configs / "synthetic_demo.yaml"), metavar="YAML")
+    parser.add_argument("--ablations", default=str(configs / "ablations"), metavar="DIR")
     parser.add_argument("--probe-steps", type=int, default=3, metavar="N", help="timed steps")
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="for every row")
     return parser

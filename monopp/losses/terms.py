@@ -11,6 +11,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from monopp.geometry.normals import _masked_median
 from monopp.geometry.precision import float32_geometry
 from monopp.losses.masks import automask
 from monopp.losses.photometric import min_over, photometric_error
@@ -185,7 +186,6 @@ def consistency_loss(
     """
     mask = mask & (depth_mono > 0) & (depth_pp > 0)
     if form == "log_median":
-        from monopp.geometry.normals import _masked_median
 
         def centred(d: Tensor) -> Tensor:
             log = torch.log(d.clamp(min=1e-6))

@@ -94,3 +94,25 @@ def write_extras(
         Image.fromarray(depth).save(depth_dir / f"{k:010d}.png")
     if camera is not None:
         (folder / "camera.json").write_text(json.dumps(camera))
+
+
+def tiny_kitti_config(tmp_path: Path, modes=("train", "val", "test"), **overrides):
+    """A DataConfig over an 8-frame :func:`tiny_kitti` drive at 32x16, split 'mine'.
+
+    The split lists frames 1-6 for each of ``modes``; ``overrides`` replace DataConfig fields.
+    """
+    from monopp.config import DataConfig
+
+    tiny_kitti(tmp_path / "kitti", frames=8)
+    lines = [f"{DRIVE} {k} l" for k in range(1, 7)]
+    for mode in modes:
+        write_split(tmp_path / "splits" / "mine" / f"{mode}_files.txt", lines)
+    fields = dict(
+        data_path=str(tmp_path / "kitti"),
+        splits_dir=str(tmp_path / "splits"),
+        split="mine",
+        height=16,
+        width=32,
+        num_workers=0,
+    )
+    return DataConfig(**{**fields, **overrides})

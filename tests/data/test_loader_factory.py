@@ -3,7 +3,7 @@ import json
 
 import pytest
 import torch
-from kitti_layout import DRIVE, tiny_kitti, write_split
+from kitti_layout import DRIVE, tiny_kitti, tiny_kitti_config
 
 import monopp.data
 from monopp.batch import Batch
@@ -17,21 +17,7 @@ from monopp.data.splits import SplitError
 
 @pytest.fixture
 def kitti_cfg(tmp_path):
-    tiny_kitti(tmp_path / "kitti", frames=8)
-    lines = [f"{DRIVE} {k} l" for k in range(1, 7)]
-    for mode in ("train", "val", "test"):
-        write_split(tmp_path / "splits" / "mine" / f"{mode}_files.txt", lines)
-    return DataConfig(
-        data_path=str(tmp_path / "kitti"),
-        splits_dir=str(tmp_path / "splits"),
-        split="mine",
-        height=16,
-        width=32,
-        camera_height=1.5,
-        camera_pitch_deg=1.0,
-        flip_prob=0.0,
-        num_workers=0,
-    )
+    return tiny_kitti_config(tmp_path, camera_height=1.5, camera_pitch_deg=1.0, flip_prob=0.0)
 
 
 def test_package_exposes_the_factory_lazily():

@@ -4,11 +4,11 @@ from pathlib import Path
 
 import pytest
 import torch
-from kitti_layout import DRIVE, tiny_kitti, write_split
+from kitti_layout import tiny_kitti_config
 from synthetic_samples import SceneSamples
 
 from monopp.batch import collate
-from monopp.config import DataConfig, load_config
+from monopp.config import load_config
 from monopp.data.loader import EightBitImages, build_dataset, build_loader
 from monopp.data.transforms import image_dtype
 from monopp.trainer import EpochSampler, Trainer
@@ -17,18 +17,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def _kitti_cfg(tmp_path, **kw):
-    tiny_kitti(tmp_path / "kitti", frames=8)
-    lines = [f"{DRIVE} {k} l" for k in range(1, 7)]
-    write_split(tmp_path / "splits" / "mine" / "train_files.txt", lines)
-    return DataConfig(
-        data_path=str(tmp_path / "kitti"),
-        splits_dir=str(tmp_path / "splits"),
-        split="mine",
-        height=16,
-        width=32,
-        num_workers=0,
-        **kw,
-    )
+    return tiny_kitti_config(tmp_path, modes=("train",), **kw)
 
 
 def _seeded(dataset, index, seed=3):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -37,3 +38,23 @@ def require_shared(*relative: str | Path) -> Path:
         shown = ", ".join(missing[:3]) + more
         pytest.skip(f"shared data folder {root} lacks {shown}")
     return root
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _remove_module_folders(request, tmp_path_factory):
+    """Remove the temporary folders a test module made once its tests have all passed.
+
+    Module-scoped fixtures (trained checkpoints of a few hundred MB, generated worlds) take
+    their folders from ``tmp_path_factory``, which pytest keeps until the session ends; kept
+    for every module they filled a CI disk. pyproject's ``tmp_path_retention_policy =
+    "failed"`` already removes each passed test's own ``tmp_path``; this does the same for the
+    module's folders. A module with a failure keeps everything, to look at.
+    """
+    base = tmp_path_factory.getbasetemp()
+    before = set(base.iterdir())
+    failed_before = request.session.testsfailed
+    yield
+    if request.session.testsfailed != failed_before:
+        return
+    for path in set(base.iterdir()) - before:
+        shutil.rmtree(path, ignore_errors=True)

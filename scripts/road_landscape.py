@@ -1,7 +1,7 @@
 """L_homo around the true pose of a clip with GT poses: where the road loss pulls the pose.
 
     python scripts/road_landscape.py --data-path DATA --splits-dir SPLITS --poses POSES.txt \
-        [--height 64 --width 192] [--every 4]
+        [--height 64 --width 192] [--every 4] [--normal PITCH,ROLL ...]
 
 DATA / SPLITS as for ``configs/clip_cpu.yaml`` (the ``folder`` dataset, split ``clip``);
 POSES holds the clip's camera-to-world 3x4 matrices (KITTI odometry format), one line per
@@ -12,6 +12,7 @@ student's L_homo reads) it prints L_homo, averaged over every ``--every``-th tra
 - over the rotation (fraction of the GT rotation) with the GT and with a zero translation,
 - along the joint path (the same fraction of both) and without any rotation,
 - over the camera pitch and roll at the GT pose;
+- over the translation length at each ``--normal PITCH,ROLL`` (degrees);
 - the rotation alone over the whole image (what L_mono sees of it, for any depth).
 
 A minimum away from 1.0, or a path that is flat or rises from the zero pose, is where a pose
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -39,6 +41,14 @@ def rotation_fraction(R: np.ndarray, a: float) -> np.ndarray:
     return np.eye(3) + math.sin(t) * k + (1 - math.cos(t)) * k @ k
 
 
+def _normal(text: str) -> tuple[float, float]:
+    try:
+        pitch, roll = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--normal wants PITCH,ROLL in degrees, got {text!r}")
+    return pitch, roll
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data-path", required=True)
@@ -47,6 +57,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", type=int, default=64)
     parser.add_argument("--width", type=int, default=192)
     parser.add_argument("--every", type=int, default=4, help="use every n-th training target")
+    parser.add_argument(
+        "--normal",
+        dest="normals",
+        type=_normal,
+        action="append",
+        default=[],
+        metavar="PITCH,ROLL",
+        help="also the length at this road normal (degrees; repeatable)",
+    )
     args = parser.parse_args(argv)
 
     from monopp.batch import collate
@@ -57,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     from monopp.losses import homography_loss
 
     cfg = load_config(
-        ["configs/clip_cpu.yaml"],
+        [Path(__file__).resolve().parents[1] / "configs" / "clip_cpu.yaml"],
         [
             f"data.data_path={args.data_path}",
             f"data.splits_dir={args.splits_dir}",
@@ -108,6 +127,11 @@ def main(argv: list[str] | None = None) -> int:
     show("roll deg (GT pose)", (-3, -1.5, 0, 1.5, 3), lambda r: loss(roll=r))
     lengths = (0.8, 0.9, 1.0, 1.1, 1.25)
     show("length (GT rotation, pitch +1 deg)", lengths, lambda a: loss(1, a, pitch=1))
+    # where the length's minimum goes when the road normal is off (a learned normal drifts)
+    wide = (0.6, 0.7, 0.77, 0.85, 0.9, 1.0, 1.1)
+    for pitch, roll in args.normals:
+        name = f"length (GT rotation, pitch {pitch:+g} roll {roll:+g} deg)"
+        show(name, wide, lambda a, p=pitch, r=roll: loss(1, a, pitch=p, roll=r))
     # with zero translation the homography is the rotation's alone, for any depth
     image = torch.ones_like(flat)
     fractions = (0, 0.25, 0.5, 0.75, 1.0, 1.25)

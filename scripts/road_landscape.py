@@ -45,7 +45,9 @@ def _normal(text: str) -> tuple[float, float]:
     try:
         pitch, roll = (float(v) for v in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--normal wants PITCH,ROLL in degrees, got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"--normal wants PITCH,ROLL in degrees, got {text!r}"
+        ) from None
     return pitch, roll
 
 

@@ -1,12 +1,13 @@
 """The paper's Table 3 on the synthetic world: the full model and every ablation, one budget.
 
-    python scripts/synthetic_study.py --minutes-per-run 10 [--out runs/study]
+    python scripts/synthetic_study.py --minutes-per-run 10 [--seeds 0 1 2] [--out runs/study]
         [--only NAME[,NAME]] [--overwrite] [--config configs/synthetic_demo.yaml]
         [--ablations configs/ablations] [--probe-steps 3] [KEY=VALUE ...]
 
 Rows: ``full`` (the ``--config`` alone) and one per ``ABLATIONS/*.yaml`` (named by the file,
 layered on top: ``--config CONFIG --config ABLATIONS/NAME.yaml``), in the paper's order. Every
-row trains on the same data for about the same wall time:
+row is trained once per seed of ``--seeds`` (default 0 1 2; ``train.seed=S``), each (row, seed)
+a run of its own in ``OUT/NAME/seed_S``, on the same data for about the same wall time:
 
 1. probe: build the row's :class:`monopp.trainer.Trainer` in this process (nothing is written)
    and time ``--probe-steps`` training steps of each stage after a first, untimed one (data
@@ -14,21 +15,31 @@ row trains on the same data for about the same wall time:
 2. scale the config's stage epochs by one factor (keeping their proportions, each stage that
    has epochs keeps at least one) so that the estimated training time fits the minutes left
    after a fixed allowance for start-up and evaluation; a learning-rate milestone moves with
-   the schedule (:func:`scale_epochs`, :func:`scale_milestones`);
+   the schedule (:func:`scale_epochs`, :func:`scale_milestones`). The row's other seeds take
+   the same schedule (no probe of their own) when one of them has a plan for the same
+   ``--minutes-per-run``, so the seeds of a row differ by their seed, not by their epochs;
 3. train with the real CLI in a subprocess, ``python -m monopp.train --config ... --run-dir
-   OUT/NAME --overwrite schedule.warmup.epochs=... ...``, its progress bars on the console;
+   OUT/NAME/seed_S --overwrite ... train.seed=S schedule.warmup.epochs=...``;
 4. evaluate the final checkpoint, ``python -m monopp.evaluate --checkpoint
-   OUT/NAME/checkpoints/last.pt --split synthetic --scaling both --output OUT/NAME``.
+   OUT/NAME/seed_S/checkpoints/last.pt --split synthetic --scaling both --output ...``.
 
-After every row ``OUT/study.md`` (Table 3's columns: the components, then AbsRel, SqRel, RMSE,
-RMSElog, d1, d2, d3 without any scaling; then the median ratio GT/pred and its spread, the
-epochs and the times) and ``OUT/study.json`` are rewritten. A re-run skips the rows that have
-``metrics.json``, resumes (``--resume``) a row whose training was interrupted after its first
-checkpoint, and starts the others afresh; ``--overwrite`` retrains every selected row.
-Trailing ``KEY=VALUE`` tokens are config overrides for every row (e.g. the data path). The
-probe (well under a minute a row) comes on top of the budget.
+The runs go seed by seed (every row's seed 0, then every row's seed 1, ...), so an
+interrupted study has whole tables of its first seeds. After every run ``OUT/study.md`` and
+``OUT/study.json`` are rewritten: Table 3's columns (the components, then AbsRel, SqRel, RMSE,
+RMSElog, d1, d2, d3 without any scaling) and the scale columns (the median ratio GT/pred and
+its spread, the median-scaled AbsRel, the metric claim's pass count, the epochs and times),
+each cell the mean +- the sample standard deviation over the row's finished seeds, and
+whether the full model beats ``homo_only`` by more than the seeds' spread
+(:func:`compare`). ``study.json`` (``"version": 2``) has every run's plan and metrics and
+each row's mean and std. A re-run skips the (row, seed) runs that have ``metrics.json``,
+resumes (``--resume``) a run whose training was interrupted after its first checkpoint, and
+starts the others afresh; ``--overwrite`` retrains every selected run. A study written by the
+single-seed version (``OUT/study.json`` without a version, a row's results in ``OUT/NAME``)
+is refused with exit status 2: give another ``--out``. Trailing ``KEY=VALUE`` tokens are
+config overrides for every run (e.g. the data path; not ``train.seed``). The budget is per
+run; the probe (well under a minute) comes on top of it.
 
-Exit status: 0 = every selected row has metrics, 1 = a row failed (the others still ran),
+Exit status: 0 = every selected run has metrics, 1 = a run failed (the others still ran),
 2 = bad arguments.
 """
 
@@ -77,6 +88,14 @@ OVERHEAD_S = 25.0
 """Seconds of a row's budget set aside for the CLIs' start-up, data checks and evaluation."""
 METRICS_FILES = ("metrics.json", "metrics.csv", "per_image.csv")
 PLAN = "study_run.json"
+VERSION = 2
+"""``study.json``'s format: 2 = one run per (row, seed) in ``OUT/NAME/seed_S``, with means and
+standard deviations (the single-seed study.json had no version, one run per row in
+``OUT/NAME``)."""
+DEFAULT_SEEDS = (0, 1, 2)
+BASELINE = "homo_only"
+"""The row the full model is compared with (the paper's full model beats it, 0.107 against
+0.124 AbsRel on KITTI; at this budget on one seed it did not)."""
 
 
 class StudyError(Exception):
@@ -91,7 +110,8 @@ class Row:
     configs: list[Path]
     description: str = ""
     flags: dict[str, bool] = field(default_factory=dict)
-    result: dict[str, Any] = field(default_factory=dict)
+    runs: dict[int, dict[str, Any]] = field(default_factory=dict)
+    """{seed: that run's plan, metrics and status}."""
 
 
 # ----------------------------------------------------------------------------------------------
@@ -293,6 +313,192 @@ def evaluate_command(cfg, run_dir: Path) -> list[str]:
     ]  # fmt: skip
 
 
+def seed_dir(out: Path, name: str, seed: int) -> Path:
+    """The run folder of one (row, seed)."""
+    return out / name / f"seed_{seed}"
+
+
+# ----------------------------------------------------------------------------------------------
+# Seeds: mean, spread and the comparison with homo_only
+
+
+def mean_std(values: Sequence[float]) -> tuple[float | None, float | None]:
+    """The mean and the sample standard deviation (n - 1) of some seeds' values.
+
+    None for the mean when there is no value or one is not finite (a diverged run shows as
+    "n/a", it does not drop out of the mean), None for the std with fewer than two values.
+    """
+    if not values or not all(math.isfinite(v) for v in values):
+        return None, None
+    mean = statistics.fmean(values)
+    return mean, (statistics.stdev(values) if len(values) > 1 else None)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def aggregate(runs: dict[int, dict[str, Any]]) -> dict[str, Any]:
+    """A row's summary over its finished seeds (the runs with status "done" and metrics).
+
+    Returns:
+        {"seeds_done": [seeds], "n": count, "mean": {scaling: {key: value}},
+        "std": {scaling: {key: value}}, "metric_claim": {"passed", "of", "text"}}, with
+        ``scaling`` "metric" and "median" and every numeric key of the runs' metrics.json
+        rows (AbsRel ... d3, and ratio_median, ratio_std on the median row).
+    """
+    done = {
+        seed: run["metrics"]
+        for seed, run in sorted(runs.items())
+        if run.get("status") == "done" and isinstance(run.get("metrics"), dict)
+    }
+    mean: dict[str, dict[str, float | None]] = {}
+    std: dict[str, dict[str, float | None]] = {}
+    for scaling in ("metric", "median"):
+        tables = [m.get(scaling) for m in done.values() if isinstance(m.get(scaling), dict)]
+        keys = list(dict.fromkeys(k for t in tables for k, v in t.items() if _is_number(v)))
+        mean[scaling], std[scaling] = {}, {}
+        for key in keys:
+            values = [float(t[key]) for t in tables if _is_number(t.get(key))]
+            mean[scaling][key], std[scaling][key] = mean_std(values)
+    claims = [
+        check_metric_claim(m).passed for m in done.values() if m.get("metric") and m.get("median")
+    ]
+    passed = sum(claims)
+    return {
+        "seeds_done": list(done),
+        "n": len(done),
+        "mean": mean,
+        "std": std,
+        "metric_claim": {
+            "passed": passed,
+            "of": len(claims),
+            "text": f"{passed}/{len(claims)} seeds" if claims else "-",
+        },
+    }
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """The full model against the baseline row on one metric, over seeds.
+
+    Attributes:
+        label: the metric's name in the table (e.g. "AbsRel").
+        difference: mean(full) - mean(baseline); None if either row has no mean.
+        spread: sqrt(std(full)^2 + std(baseline)^2), the spread of the difference between
+            one run of each; None unless both rows have two seeds or more.
+        n_full, n_baseline: the seeds behind each mean.
+        verdict: "win" (the full model better by more than the spread), "loss" (worse by
+            more than the spread), "within the spread", or None (no spread to compare with).
+    """
+
+    label: str
+    difference: float | None
+    spread: float | None
+    n_full: int
+    n_baseline: int
+    verdict: str | None
+    baseline: str = BASELINE
+
+    def sentence(self) -> str:
+        """The comparison in words.
+
+        E.g. "full - homo_only AbsRel: +0.100 +- 0.050 (mean +- combined std over 3 seeds):
+        loss (homo_only better by more than the spread)".
+        """
+        head = f"full - {self.baseline} {self.label}"
+        if self.difference is None:
+            return f"{head}: not available ({self.n_full} and {self.n_baseline} seeds finished)"
+        seeds = (
+            f"{self.n_full} seeds"
+            if self.n_full == self.n_baseline
+            else f"{self.n_full} and {self.n_baseline} seeds"
+        )
+        if self.spread is None:
+            return (
+                f"{head}: {self.difference:+.3f} over {seeds}: no spread to read it against "
+                "(it takes two seeds of each row)"
+            )
+        text = (
+            f"{head}: {self.difference:+.3f} +- {self.spread:.3f} "
+            f"(mean +- combined std over {seeds})"
+        )
+        reason = {
+            "win": "the full model better by more than the spread",
+            "loss": f"{self.baseline} better by more than the spread",
+            "within the spread": "|difference| <= combined std: no ranking",
+        }[self.verdict]
+        return f"{text}: {self.verdict} ({reason})"
+
+
+def compare(
+    full: dict[str, Any],
+    baseline: dict[str, Any],
+    scaling: str,
+    key: str,
+    label: str,
+    lower_is_better: bool = True,
+) -> Comparison:
+    """The full model's summary (:func:`aggregate`) against the baseline's on one metric.
+
+    A win or a loss only when the difference of the means exceeds the combined spread,
+    sqrt(std_full^2 + std_baseline^2); otherwise "within the spread".
+    """
+    means = [s["mean"].get(scaling, {}).get(key) for s in (full, baseline)]
+    stds = [s["std"].get(scaling, {}).get(key) for s in (full, baseline)]
+    n_full, n_baseline = full["n"], baseline["n"]
+    if None in means:
+        return Comparison(label, None, None, n_full, n_baseline, None)
+    difference = means[0] - means[1]
+    if None in stds:
+        return Comparison(label, difference, None, n_full, n_baseline, None)
+    spread = math.hypot(*stds)
+    better = -difference if lower_is_better else difference
+    verdict = "win" if better > spread else "loss" if -better > spread else "within the spread"
+    return Comparison(label, difference, spread, n_full, n_baseline, verdict)
+
+
+COMPARED = (
+    ("metric", "abs_rel", "AbsRel", True),
+    ("median", "abs_rel", "median-scaled AbsRel", True),
+)
+"""The metrics the full model is compared with the baseline on: Table 3's AbsRel (metric,
+unscaled), and the AbsRel after median scaling (the depth's shape without its scale)."""
+
+
+def full_vs_baseline(rows: Sequence[Row]) -> list[Comparison]:
+    """The comparisons of :data:`COMPARED` (empty without a ``full`` or baseline row)."""
+    summaries = {row.name: aggregate(row.runs) for row in rows}
+    if "full" not in summaries or BASELINE not in summaries:
+        return []
+    return [
+        compare(summaries["full"], summaries[BASELINE], scaling, key, label, lower)
+        for scaling, key, label, lower in COMPARED
+    ]
+
+
+def comparison_text(comparisons: Sequence[Comparison]) -> list[str]:
+    """study.md's lines on whether the full model beats the baseline."""
+    if not comparisons:
+        return []
+    lead = comparisons[0]
+    answer = {
+        "win": "yes, by more than the seeds' spread",
+        "loss": f"no, {BASELINE} is better by more than the seeds' spread",
+        "within the spread": "not by more than the seeds' spread (within the spread)",
+        None: "not known yet",
+    }[lead.verdict]
+    return [
+        f"Does the full model beat `{BASELINE}` on {lead.label}? {answer}:",
+        "",
+        *(f"- {c.sentence()}" for c in comparisons),
+        "",
+        "combined std = sqrt(std_full^2 + std_" + BASELINE + "^2), the spread of the "
+        "difference between one run of each; a win or a loss only beyond it.",
+        "",
+    ]
+
+
 # ----------------------------------------------------------------------------------------------
 # The table
 
@@ -301,47 +507,88 @@ def _mark(on: bool | None) -> str:
     return "?" if on is None else ("✓" if on else "x")
 
 
-def study_table(rows: Sequence[Row], minutes: float | None = None) -> str:
-    """``study.md``: the Table 3 layout (metric depth, no scaling) and the scale columns."""
+def _cell(summary: dict[str, Any], scaling: str, key: str) -> str:
+    """The cell "mean +- std" of a summary (the value alone for one seed, "-" for none)."""
+    if not summary["n"] or key not in summary["mean"].get(scaling, {}):
+        return "-"
+    mean, std = summary["mean"][scaling][key], summary["std"][scaling][key]
+    if mean is None or std is None:
+        return format_value(mean)
+    return f"{format_value(mean)} +- {format_value(std)}"
+
+
+def _mean_min(values: Sequence[Any]) -> str:
+    numbers = [float(v) for v in values if _is_number(v)]
+    return f"{statistics.fmean(numbers) / 60:.1f} min" if numbers else "-"
+
+
+def row_status(row: Row, seeds: Sequence[int]) -> str:
+    """A row's status: "done", "not run", or what each unfinished seed came to."""
+    states = [row.runs.get(s, {}).get("status", "not run") for s in seeds]
+    if all(state == "done" for state in states):
+        return "done"
+    if all(state == "not run" for state in states):
+        return "not run"
+    done = sum(state == "done" for state in states)
+    others = "; ".join(
+        f"seed {s}: {state}" for s, state in zip(seeds, states, strict=True) if state != "done"
+    )
+    return f"{done}/{len(seeds)} done; {others}"
+
+
+def study_table(rows: Sequence[Row], minutes: float | None, seeds: Sequence[int]) -> str:
+    """``study.md``: the Table 3 layout (metric depth, no scaling) and the scale columns.
+
+    Each cell is the mean +- std over the seeds; between the tables, whether the full model
+    beats the baseline (:func:`full_vs_baseline`).
+    """
     header = ["", *ABLATION_COLUMNS, *(METRIC_LABELS[k] for k in METRIC_NAMES)]
     body, scale = [], []
     for row in rows:
-        result = row.result
-        metrics = result.get("metrics") or {}
-        metric, median = metrics.get("metric") or {}, metrics.get("median") or {}
+        summary = aggregate(row.runs)
         label = "MonoPP (full)" if row.name == "full" else f"`{row.name}`"
         marks = [_mark(row.flags.get(c)) for c in ABLATION_COLUMNS]
-        values = [format_value(metric.get(k)) if metric else "-" for k in METRIC_NAMES]
-        body.append([label, *marks, *values])
-        claim = check_metric_claim(metrics) if metric and median else None
-        epochs = result.get("epochs") or {}
+        body.append([label, *marks, *(_cell(summary, "metric", k) for k in METRIC_NAMES)])
+        runs = [row.runs.get(s, {}) for s in seeds]
+        schedules = dict.fromkeys(
+            "/".join(str(run["epochs"].get(s, 0)) for s in STAGES)
+            for run in runs
+            if run.get("epochs")
+        )
         scale.append(
             [
                 label,
-                format_value(median.get("ratio_median")) if median else "-",
-                format_value(median.get("ratio_std")) if median else "-",
-                format_value(median.get("abs_rel")) if median else "-",
-                claim.verdict if claim else "-",
-                "/".join(str(epochs.get(s, 0)) for s in STAGES) if epochs else "-",
-                _min(result.get("planned_s")),
-                _min(result.get("train_s")),
-                result.get("status", "not run"),
+                _cell(summary, "median", "ratio_median"),
+                _cell(summary, "median", "ratio_std"),
+                _cell(summary, "median", "abs_rel"),
+                summary["metric_claim"]["text"],
+                ", ".join(schedules) or "-",
+                _mean_min([run.get("planned_s") for run in runs]),
+                _mean_min([run.get("train_s") for run in runs]),
+                f"{summary['n']}/{len(seeds)}",
+                row_status(row, seeds),
             ]
         )
-    budget = f"{minutes:g} minutes of training per row, " if minutes else ""
+    budget = f"{minutes:g} minutes of training per run, " if minutes else ""
+    seed_list = ", ".join(str(s) for s in seeds)
     lines = [
-        "# Table 3 on the synthetic world",
+        f"# Table 3 on the synthetic world ({len(seeds)} seeds)",
         "",
-        f"{budget}the same synthetic data for every row; metric depth on the synthetic "
-        "test split, without any scaling (✓ = on, x = off, from each row's resolved config).",
+        f"{budget}{len(seeds)} seed{'s' if len(seeds) != 1 else ''} per row (train.seed = "
+        f"{seed_list}), the same synthetic data for every run; metric depth on the synthetic "
+        "test split, without any scaling (✓ = on, x = off, from each row's resolved config). "
+        "Each cell is the mean +- the sample standard deviation (n - 1) over the row's "
+        "finished seeds (the value alone where one seed finished).",
         "",
         markdown_table(header, body),
         "",
+        *comparison_text(full_vs_baseline(rows)),
         "Scale: the median over test images of median(GT) / median(prediction) (1 = metric) "
-        "and its standard deviation, the AbsRel after per-image median scaling, and the "
-        "demo's metric claim (ratio within 1 +- 0.1, metric AbsRel <= 1.3 x median-scaled); "
-        "epochs per stage (warmup/homography/distill), the planned and the measured training "
-        "time.",
+        "and its standard deviation over images, the AbsRel after per-image median scaling "
+        "(each mean +- std over seeds), and how many seeds meet the demo's metric claim "
+        "(ratio within 1 +- 0.1, metric AbsRel <= 1.3 x median-scaled); epochs per stage "
+        "(warmup/homography/distill), the planned and the measured training time of a run "
+        "(mean over seeds), the seeds finished.",
         "",
         markdown_table(
             [
@@ -353,6 +600,7 @@ def study_table(rows: Sequence[Row], minutes: float | None = None) -> str:
                 "epochs",
                 "planned",
                 "trained",
+                "seeds",
                 "status",
             ],
             scale,
@@ -368,32 +616,88 @@ def study_table(rows: Sequence[Row], minutes: float | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _min(seconds: Any) -> str:
-    return "-" if seconds is None else f"{float(seconds) / 60:.1f} min"
-
-
-def write_study(out: Path, rows: Sequence[Row], minutes: float | None, info: dict) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "study.md").write_text(study_table(rows, minutes))
-    payload = {
-        **info,
-        "minutes_per_run": minutes,
-        "rows": [
+def study_payload(
+    rows: Sequence[Row], minutes: float | None, seeds: Sequence[int], info: dict
+) -> dict[str, Any]:
+    """``study.json``: every run's plan and metrics, each row's mean and std."""
+    payload_rows = []
+    for row in rows:
+        summary = aggregate(row.runs)
+        payload_rows.append(
             {
                 "name": row.name,
                 "configs": [str(p) for p in row.configs],
                 "description": row.description,
                 "flags": row.flags,
-                **row.result,
+                "status": row_status(row, seeds),
+                **summary,
+                "runs": [_with_seed(s, row.runs.get(s, {"status": "not run"})) for s in seeds],
             }
-            for row in rows
+        )
+    return {
+        "version": VERSION,
+        **info,
+        "minutes_per_run": minutes,
+        "seeds": list(seeds),
+        "rows": payload_rows,
+        f"full_vs_{BASELINE}": [
+            {
+                "metric": c.label,
+                "difference": c.difference,
+                "combined_std": c.spread,
+                "n_full": c.n_full,
+                f"n_{BASELINE}": c.n_baseline,
+                "verdict": c.verdict,
+                "text": c.sentence(),
+            }
+            for c in full_vs_baseline(rows)
         ],
     }
+
+
+def _with_seed(seed: int, run: dict[str, Any]) -> dict[str, Any]:
+    """A run's entry in study.json, "seed" first (the folder's seed, whatever its plan says)."""
+    return {"seed": seed, **{k: v for k, v in run.items() if k != "seed"}}
+
+
+def write_study(
+    out: Path, rows: Sequence[Row], minutes: float | None, seeds: Sequence[int], info: dict
+) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "study.md").write_text(study_table(rows, minutes, seeds))
+    payload = study_payload(rows, minutes, seeds, info)
     (out / "study.json").write_text(json.dumps(payload, indent=2) + "\n")
 
 
+def check_layout(out: Path, names: Sequence[str]) -> None:
+    """Refuse a study folder written by the single-seed version of this script.
+
+    Raises:
+        StudyError: ``OUT/study.json`` has no version or an older one, or a row's folder
+            holds a run of its own (``OUT/NAME/study_run.json`` or ``metrics.json``).
+    """
+    advice = (
+        "this version runs one run per (row, seed) in OUT/NAME/seed_S and does not mix the "
+        "two layouts; give another --out (or move the old study aside to keep it)"
+    )
+    study = out / "study.json"
+    if study.is_file():
+        saved = _read_json(study)
+        if saved is None:
+            raise StudyError(f"{study} is not readable JSON; {advice}")
+        if saved.get("version", 1) < VERSION:
+            raise StudyError(
+                f'{study} is a single-seed study (no "version": {VERSION}, one run per row '
+                f"in {out}/NAME); {advice}"
+            )
+    for name in names:
+        for old in (PLAN, "metrics.json"):
+            if (out / name / old).is_file():
+                raise StudyError(f"{out / name / old} is a single-seed run of row {name}; {advice}")
+
+
 # ----------------------------------------------------------------------------------------------
-# Running a row
+# Running one (row, seed)
 
 
 def _run(command: list[str]) -> tuple[int, float]:
@@ -405,13 +709,14 @@ def _run(command: list[str]) -> tuple[int, float]:
 
 def _read_json(path: Path) -> dict[str, Any] | None:
     try:
-        return json.loads(path.read_text())
+        value = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
+    return value if isinstance(value, dict) else None
 
 
 def earlier_result(run_dir: Path) -> dict[str, Any]:
-    """What an earlier run of the study left in a row's folder (status "not run" if nothing)."""
+    """What an earlier run of the study left in a run folder (status "not run" if nothing)."""
     plan = _read_json(run_dir / PLAN) or {}
     metrics = _read_json(run_dir / "metrics.json")
     if metrics is None:
@@ -419,50 +724,109 @@ def earlier_result(run_dir: Path) -> dict[str, Any]:
     return {**plan, "metrics": metrics, "status": "done"}
 
 
-def run_row(row: Row, cfg, run_dir: Path, args, tokens: list[str], tag: str) -> dict[str, Any]:
-    """Probe, plan, train and evaluate one row (or pick up what an earlier run left)."""
+def known_schedule(row_dir: Path, minutes: float) -> dict[str, Any] | None:
+    """The schedule an earlier seed of the row was planned with for the same budget.
+
+    Returns:
+        {"epochs", "lr_milestones", "planned_s", "seed"} of the lowest seed whose
+        ``study_run.json`` has epochs and ``minutes_per_run == minutes``; None if none has.
+    """
+    found = []
+    for folder in row_dir.glob("seed_*"):
+        seed = folder.name.removeprefix("seed_")
+        plan = _read_json(folder / PLAN)
+        same_budget = plan is not None and plan.get("minutes_per_run") == minutes
+        if seed.isdigit() and same_budget and plan.get("epochs"):
+            found.append((int(seed), plan))
+    if not found:
+        return None
+    seed, plan = min(found, key=lambda item: item[0])
+    return {
+        "epochs": plan["epochs"],
+        "lr_milestones": plan.get("lr_milestones") or [],
+        "planned_s": plan.get("planned_s"),
+        "seed": seed,
+    }
+
+
+def run_seed(
+    row: Row,
+    cfg,
+    run_dir: Path,
+    seed: int,
+    args,
+    tokens: list[str],
+    tag: str,
+    schedule: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Plan, train and evaluate one (row, seed) (or pick up what an earlier run left).
+
+    Args:
+        row: the row.
+        cfg: the row's resolved config with ``train.seed=seed``.
+        run_dir: the run's folder, ``OUT/NAME/seed_S``.
+        seed: the run's ``train.seed``.
+        args: the parsed command line (minutes_per_run, probe_steps, overwrite).
+        tokens: the study's config overrides (``train.seed`` and the schedule are added).
+        schedule: the epochs and milestones of another seed of the row (see
+            :func:`known_schedule`): used instead of a probe for a fresh run.
+        tag: the console's "[k/N]" of the run.
+    """
     plan_path = run_dir / PLAN
     plan = _read_json(plan_path) if not args.overwrite else None
     metrics = _read_json(run_dir / "metrics.json") if not args.overwrite else None
+    name = f"{row.name} seed {seed}"
     if metrics is not None:
-        print(f"{PROG}: {tag} {row.name}: metrics.json exists, skipped (--overwrite retrains)")
+        print(f"{PROG}: {tag} {name}: metrics.json exists, skipped (--overwrite retrains)")
         return {**(plan or {}), "metrics": metrics, "status": "done"}
 
     checkpoint = run_dir / "checkpoints" / "last.pt"
     if plan is not None and checkpoint.is_file():
-        print(f"{PROG}: {tag} {row.name}: resuming the interrupted training in {run_dir}")
+        print(f"{PROG}: {tag} {name}: resuming the interrupted training in {run_dir}")
         command = [sys.executable, "-m", "monopp.train", "--resume", str(run_dir)]
         status, seconds = _run(command)
         plan["train_s"] = (plan.get("train_s") or 0.0) + seconds
     else:
-        for name in (*METRICS_FILES, PLAN):
-            (run_dir / name).unlink(missing_ok=True)
-        print(f"{PROG}: {tag} {row.name}: timing the steps of each stage ...")
-        timing = probe(cfg, args.probe_steps)
-        per_epoch = epoch_seconds(cfg, timing)
-        budget = args.minutes_per_run * 60 - OVERHEAD_S - timing["setup_s"]
-        base = stage_epochs(cfg)
-        epochs, planned = scale_epochs(base, per_epoch, budget)
-        milestones = scale_milestones(
-            cfg.optim.lr_milestones, sum(base.values()), sum(epochs.values())
-        )
-        overrides = schedule_overrides(epochs, milestones)
+        for file in (*METRICS_FILES, PLAN):
+            (run_dir / file).unlink(missing_ok=True)
+        budget = args.minutes_per_run * 60 - OVERHEAD_S
+        if schedule is not None:
+            epochs, milestones = schedule["epochs"], list(schedule["lr_milestones"])
+            planned, timing, per_epoch = schedule.get("planned_s"), None, None
+            print(
+                f"{PROG}: {tag} {name}: the schedule of seed {schedule['seed']}, epochs "
+                f"{'/'.join(str(epochs.get(s, 0)) for s in STAGES)} (no probe)"
+            )
+        else:
+            print(f"{PROG}: {tag} {name}: timing the steps of each stage ...")
+            timing = probe(cfg, args.probe_steps)
+            per_epoch = epoch_seconds(cfg, timing)
+            budget -= timing["setup_s"]
+            base = stage_epochs(cfg)
+            epochs, planned = scale_epochs(base, per_epoch, budget)
+            milestones = scale_milestones(
+                cfg.optim.lr_milestones, sum(base.values()), sum(epochs.values())
+            )
+            steps = ", ".join(f"{s} {t:.2f} s" for s, t in timing["step_s"].items())
+            note = "" if planned <= budget else "; one epoch per stage, the minimum, does not fit"
+            print(
+                f"{PROG}: {tag} {name}: {steps} per step, {timing['steps_per_epoch']} steps "
+                f"per epoch; epochs {'/'.join(str(epochs[s]) for s in STAGES)}: about "
+                f"{planned / 60:.1f} min of training for a budget of {max(budget, 0) / 60:.1f} "
+                f"min ({args.minutes_per_run:g} min less {OVERHEAD_S + timing['setup_s']:.0f} s "
+                f"for start-up and evaluation){note}"
+            )
+        overrides = [f"train.seed={seed}", *schedule_overrides(epochs, milestones)]
         command = train_command(row, run_dir, [*tokens, *overrides])
-        steps = ", ".join(f"{s} {t:.2f} s" for s, t in timing["step_s"].items())
-        note = "" if planned <= budget else "; one epoch per stage, the minimum, does not fit"
-        print(
-            f"{PROG}: {tag} {row.name}: {steps} per step, {timing['steps_per_epoch']} steps "
-            f"per epoch; epochs {'/'.join(str(epochs[s]) for s in STAGES)}: about "
-            f"{planned / 60:.1f} min of training for a budget of {max(budget, 0) / 60:.1f} min "
-            f"({args.minutes_per_run:g} min less {OVERHEAD_S + timing['setup_s']:.0f} s for "
-            f"start-up and evaluation){note}"
-        )
         plan = {
+            "seed": seed,
+            "minutes_per_run": args.minutes_per_run,
             "epochs": epochs,
             "lr_milestones": milestones,
             "probe": timing,
             "epoch_s": per_epoch,
             "planned_s": planned,
+            "schedule_from_seed": None if schedule is None else schedule["seed"],
             "command": command,
         }
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -486,20 +850,29 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG,
         description="Train and evaluate the full model and the Table 3 ablations on the "
-        "synthetic world, each for the same wall time; write OUT/study.md and study.json.",
+        "synthetic world, each seed of each row for the same wall time; write OUT/study.md "
+        "and study.json.",
     )
     parser.add_argument(
-        "--minutes-per-run", type=float, required=True, metavar="N", help="training budget a row"
+        "--minutes-per-run", type=float, required=True, metavar="N", help="training budget a run"
+    )
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=list(DEFAULT_SEEDS),
+        metavar="S",
+        help="train.seed of each row's runs (default: 0 1 2)",
     )
     parser.add_argument("--out", default="runs/study", metavar="DIR", help="default runs/study")
     parser.add_argument("--only", metavar="NAME[,NAME]", help="rows to run (default: all)")
-    parser.add_argument("--overwrite", action="store_true", help="retrain rows that have results")
+    parser.add_argument("--overwrite", action="store_true", help="retrain runs that have results")
     # the repository's files, wherever the command runs from
     configs = Path(__file__).resolve().parents[1] / "configs"
     parser.add_argument("--config", default=str(configs / "synthetic_demo.yaml"), metavar="YAML")
     parser.add_argument("--ablations", default=str(configs / "ablations"), metavar="DIR")
     parser.add_argument("--probe-steps", type=int, default=3, metavar="N", help="timed steps")
-    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="for every row")
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="for every run")
     return parser
 
 
@@ -508,14 +881,19 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     out = Path(args.out)
+    seeds = list(args.seeds)
     try:
         if not args.minutes_per_run > 0:
             raise StudyError(f"--minutes-per-run must be > 0, got {args.minutes_per_run}")
         if args.probe_steps < 0:
             raise StudyError(f"--probe-steps must be >= 0, got {args.probe_steps}")
+        if len(set(seeds)) != len(seeds) or not all(0 <= s < 2**32 for s in seeds):
+            raise StudyError(f"--seeds must be distinct integers in [0, 2**32), got {seeds}")
         bad = [t for t in args.overrides if "=" not in t]
         if bad:
             raise StudyError(f"overrides must be KEY=VALUE, got {bad}")
+        if any(t.split("=", 1)[0].strip() == "train.seed" for t in args.overrides):
+            raise StudyError("train.seed is set per run by --seeds; drop the override")
         config, ablations = Path(args.config), Path(args.ablations)
         if not config.is_file():
             raise StudyError(f"--config {config} not found")
@@ -528,6 +906,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise StudyError(
                     f"--only: unknown row(s) {unknown}; rows: {', '.join(r.name for r in rows)}"
                 )
+        check_layout(out, [r.name for r in rows])
         configs = {}
         for row in rows:
             try:
@@ -544,19 +923,51 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Rows left out by --only keep what an earlier run of the study left in their folders.
     for row in rows:
         if row.name not in selected:
-            row.result = earlier_result(out / row.name)
+            row.runs = {s: earlier_result(seed_dir(out, row.name, s)) for s in seeds}
     info = {"config": str(config), "ablations": str(ablations), "overrides": args.overrides}
+    todo = [(row, s) for s in seeds for row in rows if row.name in selected]  # seed by seed
+    finished = sum(
+        (seed_dir(out, row.name, s) / "metrics.json").is_file() and not args.overwrite
+        for row, s in todo
+    )
+    total = len(todo) * args.minutes_per_run
+    left = (len(todo) - finished) * args.minutes_per_run
+    print(
+        f"{PROG}: {len(selected)} row{'s' if len(selected) != 1 else ''} x {len(seeds)} "
+        f"seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))}) x "
+        f"{args.minutes_per_run:g} min = {total:g} min ({total / 60:.1f} h) of training, a "
+        f"probe a row on top"
+        + (f"; {finished} of the {len(todo)} runs have metrics (skipped): {left:g} min left"
+           if finished else ""),
+        flush=True,
+    )  # fmt: skip
+    schedules: dict[str, dict[str, Any] | None] = {}
     failed = 0
-    todo = [row for row in rows if row.name in selected]
-    for k, row in enumerate(todo, 1):
+    for k, (row, seed) in enumerate(todo, 1):
         tag = f"[{k}/{len(todo)}]"
-        row.result = run_row(
-            row, configs[row.name], out / row.name, args, list(args.overrides), tag
-        )
-        failed += row.result["status"] != "done"
-        write_study(out, rows, args.minutes_per_run, info)
-        print(f"{PROG}: {tag} {row.name}: {row.result['status']}; {out / 'study.md'} updated")
+        if row.name not in schedules:
+            schedules[row.name] = (
+                None if args.overwrite else known_schedule(out / row.name, args.minutes_per_run)
+            )
+        cfg = load_config(row.configs, [*args.overrides, f"train.seed={seed}"])
+        run = run_seed(
+            row, cfg, seed_dir(out, row.name, seed), seed, args, list(args.overrides), tag,
+            schedules[row.name],
+        )  # fmt: skip
+        row.runs[seed] = run
+        if schedules[row.name] is None and run.get("epochs"):
+            schedules[row.name] = {
+                "epochs": run["epochs"],
+                "lr_milestones": run.get("lr_milestones") or [],
+                "planned_s": run.get("planned_s"),
+                "seed": seed,
+            }
+        failed += run["status"] != "done"
+        write_study(out, rows, args.minutes_per_run, seeds, info)
+        print(f"{PROG}: {tag} {row.name} seed {seed}: {run['status']}; {out / 'study.md'} updated")
     print(f"{PROG}: wrote {out / 'study.md'} and {out / 'study.json'}")
+    for comparison in full_vs_baseline(rows):
+        print(f"{PROG}: {comparison.sentence()}")
     return 1 if failed else 0
 
 

@@ -454,7 +454,8 @@ class MonoPP(nn.Module):
         # loss.homo_pose_grad "translation": the road homography trains the translation (its
         # metric length) but not the rotation, which L_mono fixes without the road (a
         # turning clip: from a zero pose L_homo prefers no rotation; README "Real video")
-        road_copy = cfg_l.homo_pose_grad == "translation"
+        pose_grad = stage.homo_pose_grad
+        road_copy = (cfg_l.homo_pose_grad if pose_grad == "default" else pose_grad) == "translation"
         with self._networks():
             args = {o: (batch.target_aug, batch.sources_aug[o], o) for o in offsets}
             both = {

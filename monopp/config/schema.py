@@ -253,6 +253,10 @@ class StageConfig:
         homo: Weight of L_homo, the homography loss on flat pixels (>= 0).
         consist: Weight of L_consist, student-teacher depth consistency (>= 0).
         static_mask: Whether L_mono is masked by M_static.
+        homo_pose_grad: ``loss.homo_pose_grad`` for this stage ("full" or "translation");
+            "default" takes the loss's. E.g. "translation" in the warm-up and "full" after it:
+            from a zero pose the road loss prefers no rotation, from a pose near the true
+            translation it pulls the rotation to the true turn (README "Real video").
     """
 
     epochs: int = 0
@@ -263,6 +267,7 @@ class StageConfig:
     homo: float = 0.0
     consist: float = 0.0
     static_mask: bool = False
+    homo_pose_grad: Literal["default", "full", "translation"] = "default"
 
 
 def _stage(**values: Any) -> Any:

@@ -52,6 +52,7 @@ from monopp.losses import (
     photometric_error,
     pp_loss,
     residual_loss,
+    shared_target_statistics,
     static_mask,
 )
 from monopp.networks import DepthDecoder, FlowscaleDecoder, PoseNet, ResNetEncoder, disp_to_depth
@@ -398,7 +399,9 @@ class MonoPP(nn.Module):
         device_type = batch.target.device.type
         self.__dict__["_network_autocast"] = _NetworkAutocast.ambient(device_type)
         try:
-            with torch.autocast(device_type, enabled=False):
+            # every photometric error of the step compares with the one target: its SSIM
+            # statistics are computed once (bitwise the same values)
+            with torch.autocast(device_type, enabled=False), shared_target_statistics():
                 return self._step(batch, stage, teacher_depth, homo_on_prior)
         finally:
             self.__dict__.pop("_network_autocast", None)
@@ -662,11 +665,12 @@ class MonoPP(nn.Module):
                 depth_pp = torch.where(
                     ok, depth_pp.clamp(self.cfg.model.min_depth, self.cfg.model.max_depth), 0
                 )
-                cert = certainty_mask(
-                    u_res, depth_pp, pixels, K, poses[o], homographies[o], eps, valid=ok,
-                    normal=normal, height=height, flow_px=cfg_l.cert_flow_px * W / 640.0,
-                    delta=cfg_l.cert_delta,
-                )  # fmt: skip
+                with torch.no_grad():  # a boolean mask: no graph through its geometry
+                    cert = certainty_mask(
+                        u_res, depth_pp, pixels, K, poses[o], homographies[o], eps, valid=ok,
+                        normal=normal, height=height, flow_px=cfg_l.cert_flow_px * W / 640.0,
+                        delta=cfg_l.cert_delta,
+                    )  # fmt: skip
                 pairs[o] = TeacherPair(
                     m=m, u_res=u_res, gamma=gamma, depth_pp=depth_pp, valid=ok, cert=cert
                 )

@@ -1,7 +1,12 @@
 """Loss terms and masks (pure functions of tensors; never the config)."""
 
 from monopp.losses.masks import automask, certainty_mask, parallax_certainty, static_mask
-from monopp.losses.photometric import min_over, photometric_error, ssim_error
+from monopp.losses.photometric import (
+    min_over,
+    photometric_error,
+    shared_target_statistics,
+    ssim_error,
+)
 from monopp.losses.smoothness import edge_aware_smoothness
 from monopp.losses.terms import (
     consistency_loss,
@@ -25,6 +30,7 @@ __all__ = [
     "photometric_error",
     "pp_loss",
     "residual_loss",
+    "shared_target_statistics",
     "ssim_error",
     "static_mask",
 ]

@@ -244,7 +244,7 @@ def _loader_section(s: Settings, train: dict[str, Any] | None, quiet: bool) -> d
 
 def run_benchmark(settings: Settings, quiet: bool = False) -> dict[str, Any]:
     """Run the sections of ``settings``; the result dictionary (what ``--json`` writes)."""
-    from monopp.perf.flops import measure_peaks
+    from monopp.perf.flops import measure_peaks, numpy_gemm_gflops
     from monopp.perf.report import evaluate_targets, machine_info
 
     if settings.threads:
@@ -259,12 +259,24 @@ def run_benchmark(settings: Settings, quiet: bool = False) -> dict[str, Any]:
     machine = result["machine"]
     threads = torch.get_num_threads()
     _log(f"GEMM peak: square torch.mm, n={settings.peak_n}, {threads} threads", quiet)
-    machine["peak_gflops"] = measure_peaks("cpu", settings.peak_n, settings.peak_repeats)
+    kernels: dict[str, dict[str, float]] = {}
+    machine["peak_gflops"] = measure_peaks(
+        "cpu", settings.peak_n, settings.peak_repeats, kernels=kernels
+    )
     machine["peak_gemm"] = {
         "n": settings.peak_n,
         "repeats": settings.peak_repeats,
         "threads": threads,
-        "flops": "2 n^3 per torch.mm, best of the repeats",
+        "flops": "2 n^3 per n x n x n product, best of the repeats; the faster of torch.mm "
+        "and a 1x1 channels-last convolution",
+        "kernels": kernels,
+    }
+    # the same square float32 GEMM through numpy's own BLAS: an independent check of the peak
+    plain = numpy_gemm_gflops(settings.peak_n, settings.peak_repeats)
+    machine["peak_check"] = {
+        "numpy_fp32_gflops": plain,
+        "ratio": machine["peak_gflops"]["fp32"] / plain,
+        "method": "square float32 numpy.matmul, same n and timing (numpy's BLAS threads)",
     }
     if device.type == "cuda":
         machine["peak_gflops_cuda"] = measure_peaks(

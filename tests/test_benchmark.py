@@ -243,9 +243,13 @@ def test_a_quick_run_has_the_documented_json(tiny_result):
         "stage1_ratio",
         "stage3_ratio",
         "loader_ratio",
+        "peak_vs_plain_gemm",
     } | {f"{k}_ratio" for k in bf16}
     done = {n for n, t in r["targets"].items() if t["done_when"]}
-    assert done == {"fp32_efficiency", "stage1_overhead", "stage3_overhead", "loader_ratio"}
+    assert done == {
+        "fp32_efficiency", "stage1_overhead", "stage3_overhead", "loader_ratio",
+        "peak_vs_plain_gemm",
+    }  # fmt: skip
 
 
 def test_a_quick_run_has_the_efficiency_and_overhead_keys(tiny_result):
@@ -258,6 +262,10 @@ def test_a_quick_run_has_the_efficiency_and_overhead_keys(tiny_result):
     else:
         assert peaks["bf16"] is None
     assert r["machine"]["peak_gemm"]["n"] == 128 and r["machine"]["peak_gemm"]["threads"] == 1
+    kernels = r["machine"]["peak_gemm"]["kernels"]["fp32"]
+    assert peaks["fp32"] == max(kernels["mm"], kernels["conv1x1"])
+    check = r["machine"]["peak_check"]
+    assert check["ratio"] == pytest.approx(peaks["fp32"] / check["numpy_fp32_gflops"])
     inf = r["inference"]
     assert inf["gflop_per_image"] > 0
     assert inf["baseline_gflop_per_image"] > inf["gflop_per_image"]  # 4 decoder scales, not 1

@@ -4,9 +4,14 @@
   ``torch.utils.flop_counter.FlopCounterMode`` counts them (2 FLOPs per multiply-accumulate;
   convolutions and their backward, ``mm`` / ``addmm`` / ``bmm`` / ``baddbmm`` and attention;
   element-wise work, pooling, ``grid_sample`` and normalisation are not counted).
-* :func:`gemm_gflops` / :func:`measure_peaks`: the best-of-a-few GFLOP/s of one plain square
-  ``torch.mm`` (2 n^3 FLOPs) at the current torch thread count, per precision: what this
-  machine's BLAS / oneDNN reaches on the friendliest possible workload.
+* :func:`gemm_gflops` / :func:`conv_gemm_gflops` / :func:`measure_peaks`: the best-of-a-few
+  GFLOP/s of one square n x n x n matrix product (2 n^3 FLOPs) at the current torch thread
+  count, per precision, as ``torch.mm`` (the BLAS: MKL on x86) and as a 1x1 convolution
+  (oneDNN, channels-last; the library the networks' convolutions run in); the peak is the
+  faster of the two: what this machine reaches on the friendliest possible workload. On an
+  AMD EPYC with AVX-512 the MKL ``torch.mm`` ran at 107-120 GFLOP/s where the oneDNN product
+  reached 177 (and ResNet-50 inference 178): a ``torch.mm`` peak alone gave efficiencies
+  above 1. :func:`numpy_gemm_gflops` (numpy's own BLAS) is the independent check.
 * :func:`efficiency`: achieved FLOP/s of a timed call against such a peak.
 * :func:`overhead`: a time ratio divided by the FLOP ratio of the same two calls, the part of
   a cost that the FLOP count (the method) does not explain.
@@ -19,6 +24,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import torch
 
 __all__ = [
@@ -27,6 +33,8 @@ __all__ = [
     "efficiency",
     "gemm_gflops",
     "measure_peaks",
+    "conv_gemm_gflops",
+    "numpy_gemm_gflops",
     "overhead",
     "precision_name",
 ]
@@ -104,10 +112,86 @@ def gemm_gflops(
     return 2 * n**3 / max(best, 1e-12) / 1e9
 
 
+def conv_gemm_gflops(
+    n: int = 2048,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str = "cpu",
+    repeats: int = 3,
+    min_seconds: float = 0.02,
+) -> float:
+    """GFLOP/s of the n x n x n product as a 1x1 convolution, the best of ``repeats`` timings.
+
+    Input [1, n, 32, n / 32] in channels-last memory, weight [n, n, 1, 1]: the same 2 n^3
+    FLOPs as :func:`gemm_gflops`, run by the convolution library (oneDNN on CPUs, cuDNN on
+    CUDA) rather than the BLAS. ``n`` must be a multiple of 32. Timed as :func:`gemm_gflops`.
+    """
+    if n < 32 or n % 32 or repeats < 1:
+        raise ValueError(f"n must be a multiple of 32 and repeats >= 1, got {n} and {repeats}")
+    device = torch.device(device)
+    generator = torch.Generator().manual_seed(0)
+    x = torch.randn(1, n, 32, n // 32, generator=generator).to(device=device, dtype=dtype)
+    x = x.contiguous(memory_format=torch.channels_last)
+    w = torch.randn(n, n, 1, 1, generator=generator).to(device=device, dtype=dtype)
+    w = w.contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        torch.nn.functional.conv2d(x, w)
+        _sync(device)
+        start = time.perf_counter()
+        torch.nn.functional.conv2d(x, w)
+        _sync(device)
+        first = max(time.perf_counter() - start, 1e-9)
+        calls = max(1, min(100_000, math.ceil(min_seconds / first)))
+        best = math.inf
+        for _ in range(repeats):
+            _sync(device)
+            start = time.perf_counter()
+            for _ in range(calls):
+                torch.nn.functional.conv2d(x, w)
+            _sync(device)
+            best = min(best, (time.perf_counter() - start) / calls)
+    return 2 * n**3 / max(best, 1e-12) / 1e9
+
+
+def numpy_gemm_gflops(n: int = 2048, repeats: int = 3, min_seconds: float = 0.02) -> float:
+    """GFLOP/s of a square float32 n x n ``numpy.matmul`` (numpy's own BLAS), best of ``repeats``.
+
+    A plain GEMM outside torch, to check :func:`gemm_gflops`'s peak against: the same timing
+    (one untimed call, back-to-back calls of about ``min_seconds``), FLOPs = 2 n^3. numpy's
+    BLAS picks its own thread count (usually every core the process may use), which can
+    differ from torch's.
+    """
+    if n < 1 or repeats < 1:
+        raise ValueError(f"n and repeats must be >= 1, got {n} and {repeats}")
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((n, n), dtype=np.float32)
+    b = rng.standard_normal((n, n), dtype=np.float32)
+    out = np.empty((n, n), dtype=np.float32)
+    np.matmul(a, b, out=out)
+    start = time.perf_counter()
+    np.matmul(a, b, out=out)
+    first = max(time.perf_counter() - start, 1e-9)
+    calls = max(1, min(100_000, math.ceil(min_seconds / first)))
+    best = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            np.matmul(a, b, out=out)
+        best = min(best, (time.perf_counter() - start) / calls)
+    return 2 * n**3 / max(best, 1e-12) / 1e9
+
+
 def measure_peaks(
-    device: torch.device | str = "cpu", n: int = 2048, repeats: int = 3
+    device: torch.device | str = "cpu",
+    n: int = 2048,
+    repeats: int = 3,
+    kernels: dict[str, dict[str, float]] | None = None,
 ) -> dict[str, float | None]:
-    """This machine's GEMM peak in GFLOP/s per precision (:func:`gemm_gflops`).
+    """This machine's GEMM peak in GFLOP/s per precision.
+
+    The faster of :func:`gemm_gflops` and :func:`conv_gemm_gflops` (n rounded down to a
+    multiple of 32 for the latter).
+
+    ``kernels``, when given, receives each precision's two figures ({"mm", "conv1x1"}).
 
     CPU: ``{"fp32", "bf16"}``, bf16 only where the CPU computes it natively
     (:func:`monopp.deploy.paths.cpu_has_bf16`; elsewhere oneDNN emulates it and a "peak"
@@ -121,10 +205,19 @@ def measure_peaks(
         kinds = {"fp32": True, "bf16": torch.cuda.is_bf16_supported(), "fp16": True}
     else:
         kinds = {"fp32": True, "bf16": cpu_has_bf16()}
-    return {
-        name: gemm_gflops(n, PRECISIONS[name], device, repeats) if native else None
-        for name, native in kinds.items()
-    }
+    peaks: dict[str, float | None] = {}
+    for name, native in kinds.items():
+        if not native:
+            peaks[name] = None
+            continue
+        figures = {
+            "mm": gemm_gflops(n, PRECISIONS[name], device, repeats),
+            "conv1x1": conv_gemm_gflops(max(32, n // 32 * 32), PRECISIONS[name], device, repeats),
+        }
+        if kernels is not None:
+            kernels[name] = figures
+        peaks[name] = max(figures.values())
+    return peaks
 
 
 def efficiency(

@@ -29,6 +29,7 @@ TARGETS = {
     "stage1_overhead_max": 1.15,
     "stage3_overhead_max": 1.15,
     "loader_ratio_min": 1.5,
+    "peak_agreement_max": 0.3,
     "rel_diff_max": 0.01,
     "inference_best_ratio_min": 3.0,
     "stage1_ratio_max": 2.3,
@@ -38,7 +39,8 @@ TARGETS = {
 valid float32 inference path reaches >= 70 % of the machine's float32 GEMM peak; each stage's
 overhead (time ratio / FLOP ratio to the baseline step) is <= 1.15; the loader delivers
 >= 1.5x what training consumes; every path that counts is within 1 % of fp32 (the validity
-tolerance of :mod:`monopp.perf.inference`). Reported only (:data:`SUPERSEDED`): the earlier
+tolerance of :mod:`monopp.perf.inference`); the GEMM peak agrees with numpy's float32 matmul
+within 30 % (``peak_agreement_max``). Reported only (:data:`SUPERSEDED`): the earlier
 fixed ratios, fastest path >= 3x the baseline and stage 1 <= 2.3x / stage 3 <= 1.5x the
 baseline step."""
 
@@ -126,6 +128,17 @@ def evaluate_targets(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
     fixed ratios are reported with ``done_when`` false and what replaced them.
     """
     out: dict[str, dict[str, Any]] = {}
+    check = (result.get("machine") or {}).get("peak_check") or {}
+    if check.get("ratio") is not None:
+        # torch's fp32 GEMM peak against numpy's: within 30 % either way
+        bound = TARGETS["peak_agreement_max"]
+        ratio = check["ratio"]
+        out["peak_vs_plain_gemm"] = {
+            "value": ratio,
+            "target": f"within {bound:.0%} of numpy.matmul",
+            "met": 1 / (1 + bound) <= ratio <= 1 + bound,
+            "done_when": True,
+        }
     inf = result.get("inference") or {}
     if inf.get("fp32_efficiency") is not None:
         out["fp32_efficiency"] = _target(
@@ -185,6 +198,12 @@ def _machine_line(m: dict[str, Any]) -> str:
                 for k, v in m[key].items()
             )
             peaks += f"; {where} GEMM peak (GFLOP/s, n={n}): {measured}"
+    check = m.get("peak_check")
+    if check:
+        peaks += (
+            f" (numpy.matmul {check['numpy_fp32_gflops']:.0f} fp32: peak / numpy "
+            f"{check['ratio']:.2f})"
+        )
     return (
         f"{m['cpu']}, {m['cores']} cores (bf16/AMX flags: {flags}), torch {m['torch']}, "
         f"{m['torch_threads']} threads, onnxruntime {m.get('onnxruntime') or 'absent'}"

@@ -124,3 +124,47 @@ def test_targets_check_efficiency_and_overheads_and_only_report_fixed_ratios():
         assert t[name]["superseded_by"] == by
     # nothing measured, nothing judged
     assert evaluate_targets({"inference": {"fp32_efficiency": None}}) == {}
+
+
+def test_the_peak_is_checked_against_a_plain_gemm_within_30_percent():
+    def judged(ratio):
+        return evaluate_targets({"machine": {"peak_check": {"ratio": ratio}}})["peak_vs_plain_gemm"]
+
+    assert judged(1.0)["met"] and judged(1.29)["met"] and judged(1 / 1.29)["met"]
+    assert not judged(1.31)["met"] and not judged(0.75)["met"]  # 1 / 0.75 = 1.33
+    assert judged(1.0)["done_when"]
+
+
+def test_numpy_gemm_gives_a_finite_rate_near_torchs():
+    from monopp.perf.flops import gemm_gflops, numpy_gemm_gflops
+
+    plain = numpy_gemm_gflops(256, repeats=2)
+    ours = gemm_gflops(256, repeats=2)
+    # both are real GEMMs of the same size: positive, finite, and within two orders of each
+    # other (threads and kernels differ; the benchmark's 30 % check runs at n = 1024 / 2048)
+    assert 0 < plain < 1e6 and 0.01 < ours / plain < 100
+    with pytest.raises(ValueError, match="n and repeats"):
+        numpy_gemm_gflops(0)
+
+
+def test_the_1x1_convolution_is_the_same_product_as_the_mm():
+    from monopp.perf.flops import conv_gemm_gflops
+
+    # the 1x1 convolution of [1, n, 32, n/32] with [n, n, 1, 1] is W @ X: 2 n^3 FLOPs
+    n = 64
+    x = torch.randn(1, n, 32, n // 32)
+    w = torch.randn(n, n, 1, 1)
+    product = w.view(n, n) @ x.view(n, -1)
+    conv = torch.nn.functional.conv2d(x, w).reshape(n, -1)
+    torch.testing.assert_close(conv, product, rtol=1e-4, atol=1e-4)
+    assert count_flops(lambda: torch.nn.functional.conv2d(x, w)) == 2 * n**3
+    assert conv_gemm_gflops(n, repeats=1) > 0
+    with pytest.raises(ValueError, match="multiple of 32"):
+        conv_gemm_gflops(48)
+
+
+def test_the_peak_is_the_faster_of_the_two_kernels():
+    kernels = {}
+    peaks = measure_peaks("cpu", n=64, repeats=1, kernels=kernels)
+    assert set(kernels["fp32"]) == {"mm", "conv1x1"}
+    assert peaks["fp32"] == max(kernels["fp32"].values())

@@ -72,6 +72,33 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
+def _best_seconds(
+    call: Callable[[], Any], device: torch.device | None, repeats: int, min_seconds: float
+) -> float:
+    """Seconds of one ``call``, the best of ``repeats`` timings (one untimed call first).
+
+    Each timing runs enough back-to-back calls to last about ``min_seconds`` (one call at the
+    benchmark's sizes), so tiny products are timed above the clock's resolution too.
+    """
+    sync = (lambda: _sync(device)) if device is not None else (lambda: None)
+    call()
+    sync()
+    start = time.perf_counter()
+    call()
+    sync()
+    first = max(time.perf_counter() - start, 1e-9)
+    calls = max(1, min(100_000, math.ceil(min_seconds / first)))
+    best = math.inf
+    for _ in range(repeats):
+        sync()
+        start = time.perf_counter()
+        for _ in range(calls):
+            call()
+        sync()
+        best = min(best, (time.perf_counter() - start) / calls)
+    return max(best, 1e-12)
+
+
 def gemm_gflops(
     n: int = 2048,
     dtype: torch.dtype = torch.float32,
@@ -94,22 +121,8 @@ def gemm_gflops(
     b = torch.randn(n, n, generator=generator).to(device=device, dtype=dtype)
     out = torch.empty(n, n, device=device, dtype=dtype)
     with torch.inference_mode():
-        torch.mm(a, b, out=out)
-        _sync(device)
-        start = time.perf_counter()
-        torch.mm(a, b, out=out)
-        _sync(device)
-        first = max(time.perf_counter() - start, 1e-9)
-        calls = max(1, min(100_000, math.ceil(min_seconds / first)))
-        best = math.inf
-        for _ in range(repeats):
-            _sync(device)
-            start = time.perf_counter()
-            for _ in range(calls):
-                torch.mm(a, b, out=out)
-            _sync(device)
-            best = min(best, (time.perf_counter() - start) / calls)
-    return 2 * n**3 / max(best, 1e-12) / 1e9
+        seconds = _best_seconds(lambda: torch.mm(a, b, out=out), device, repeats, min_seconds)
+    return 2 * n**3 / seconds / 1e9
 
 
 def conv_gemm_gflops(
@@ -133,23 +146,10 @@ def conv_gemm_gflops(
     x = x.contiguous(memory_format=torch.channels_last)
     w = torch.randn(n, n, 1, 1, generator=generator).to(device=device, dtype=dtype)
     w = w.contiguous(memory_format=torch.channels_last)
+    conv = torch.nn.functional.conv2d
     with torch.inference_mode():
-        torch.nn.functional.conv2d(x, w)
-        _sync(device)
-        start = time.perf_counter()
-        torch.nn.functional.conv2d(x, w)
-        _sync(device)
-        first = max(time.perf_counter() - start, 1e-9)
-        calls = max(1, min(100_000, math.ceil(min_seconds / first)))
-        best = math.inf
-        for _ in range(repeats):
-            _sync(device)
-            start = time.perf_counter()
-            for _ in range(calls):
-                torch.nn.functional.conv2d(x, w)
-            _sync(device)
-            best = min(best, (time.perf_counter() - start) / calls)
-    return 2 * n**3 / max(best, 1e-12) / 1e9
+        seconds = _best_seconds(lambda: conv(x, w), device, repeats, min_seconds)
+    return 2 * n**3 / seconds / 1e9
 
 
 def numpy_gemm_gflops(n: int = 2048, repeats: int = 3, min_seconds: float = 0.02) -> float:
@@ -166,18 +166,8 @@ def numpy_gemm_gflops(n: int = 2048, repeats: int = 3, min_seconds: float = 0.02
     a = rng.standard_normal((n, n), dtype=np.float32)
     b = rng.standard_normal((n, n), dtype=np.float32)
     out = np.empty((n, n), dtype=np.float32)
-    np.matmul(a, b, out=out)
-    start = time.perf_counter()
-    np.matmul(a, b, out=out)
-    first = max(time.perf_counter() - start, 1e-9)
-    calls = max(1, min(100_000, math.ceil(min_seconds / first)))
-    best = math.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(calls):
-            np.matmul(a, b, out=out)
-        best = min(best, (time.perf_counter() - start) / calls)
-    return 2 * n**3 / max(best, 1e-12) / 1e9
+    seconds = _best_seconds(lambda: np.matmul(a, b, out=out), None, repeats, min_seconds)
+    return 2 * n**3 / seconds / 1e9
 
 
 def measure_peaks(

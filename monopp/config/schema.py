@@ -254,9 +254,10 @@ class StageConfig:
         consist: Weight of L_consist, student-teacher depth consistency (>= 0).
         static_mask: Whether L_mono is masked by M_static.
         homo_pose_grad: ``loss.homo_pose_grad`` for this stage ("full" or "translation");
-            "default" takes the loss's. E.g. "translation" in the warm-up and "full" after it:
-            from a zero pose the road loss prefers no rotation, from a pose near the true
-            translation it pulls the rotation to the true turn (README "Real video").
+            "default" takes the loss's. E.g. "translation" in the warm-up and "full" after
+            it (from a zero pose the road loss prefers no rotation, from the true translation
+            it pulls the rotation to the true turn); on KITTI_sequence_2 that collapsed or
+            reversed the pose on two seeds (docs/experiments.md), so no config uses it.
     """
 
     epochs: int = 0

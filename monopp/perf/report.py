@@ -130,7 +130,7 @@ def evaluate_targets(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     check = (result.get("machine") or {}).get("peak_check") or {}
     if check.get("ratio") is not None:
-        # torch's fp32 GEMM peak against numpy's: within 30 % either way
+        # the reported fp32 peak against numpy's GEMM: within 30 % either way
         bound = TARGETS["peak_agreement_max"]
         ratio = check["ratio"]
         out["peak_vs_plain_gemm"] = {

@@ -258,7 +258,8 @@ def run_benchmark(settings: Settings, quiet: bool = False) -> dict[str, Any]:
     notes = []
     machine = result["machine"]
     threads = torch.get_num_threads()
-    _log(f"GEMM peak: torch.mm and a 1x1 convolution, n={settings.peak_n}, {threads} threads", quiet)
+    _log(f"GEMM peak: torch.mm and a 1x1 convolution, n={settings.peak_n}, {threads} threads",
+         quiet)
     kernels: dict[str, dict[str, float]] = {}
     machine["peak_gflops"] = measure_peaks(
         "cpu", settings.peak_n, settings.peak_repeats, kernels=kernels

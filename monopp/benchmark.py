@@ -139,7 +139,7 @@ def _log(message: str, quiet: bool) -> None:
 
 
 def _train_section(s: Settings, device: torch.device, quiet: bool) -> dict[str, Any]:
-    from monopp.perf.training import benchmark_training
+    from monopp.perf.training import AMP_KINDS, benchmark_training
 
     sizes = {}
     plan = [(s.height, s.width, s.train_repeats)]
@@ -177,12 +177,23 @@ def _train_section(s: Settings, device: torch.device, quiet: bool) -> dict[str, 
         "stage3_ratio": main["stage3_ratio"],
         "stage3_overhead": main.get("stage3_overhead"),
         **{
-            f"stage3_bf16_{k}": main[f"stage3_bf16_{k}"]
-            for k in ("step_s", "ratio", "overhead")
-            if f"stage3_bf16_{k}" in main
+            f"{kind}_{k}": main[f"{kind}_{k}"]
+            for kind in ("stage3_bf16", *AMP_KINDS)
+            for k in ("step_s", "ratio", "overhead", "speedup")
+            if f"{kind}_{k}" in main
         },
+        **(
+            {"amp": {"precision": "bf16", "memory_format": "channels_last",
+                     "note": "train.precision=bf16: the networks under bfloat16 autocast, "
+                     "the geometry and losses in float32; stage 3 with the frozen teacher's "
+                     "weights in bf16; ratio = step / the float32 baseline step; speedup = "
+                     "the float32 stage's step / this one"}}
+            if any(f"{k}_step_s" in main for k in AMP_KINDS)
+            else {}
+        ),  # fmt: skip
         "peak_mib": {
-            k: main.get(f"{k}_peak_mib") for k in ("baseline", "stage1", "stage3", "stage3_bf16")
+            k: main.get(f"{k}_peak_mib")
+            for k in ("baseline", "stage1", "stage3", "stage3_bf16", *AMP_KINDS)
         },
         "flops_ratio": {k: flops.get(f"{k}_ratio") for k in ("stage1", "stage3")},
         "sizes": sizes,
@@ -190,16 +201,20 @@ def _train_section(s: Settings, device: torch.device, quiet: bool) -> dict[str, 
 
 
 def _train_kinds(device: str | torch.device) -> tuple[str, ...]:
-    """The step kinds to time: stage 3 also with a bf16 frozen teacher where bf16 is fast."""
+    """The step kinds to time; where bf16 is fast, also the bf16 kinds.
+
+    Those are stage 3 with a bf16 frozen teacher and both stages under bf16 mixed precision
+    (``train.precision = "bf16"``).
+    """
     from monopp.deploy.paths import cpu_has_bf16
-    from monopp.perf.training import STEP_KINDS
+    from monopp.perf.training import AMP_KINDS, STEP_KINDS
 
     device = torch.device(device)
     if device.type == "cuda":
         fast = torch.cuda.is_bf16_supported()
     else:
         fast = cpu_has_bf16()
-    return STEP_KINDS + (("stage3_bf16",) if fast else ())
+    return STEP_KINDS + (("stage3_bf16", *AMP_KINDS) if fast else ())
 
 
 def _loader_section(s: Settings, train: dict[str, Any] | None, quiet: bool) -> dict[str, Any]:

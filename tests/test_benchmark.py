@@ -175,6 +175,36 @@ def test_stage3_steps_train_the_student_only(kind):
     assert all(torch.equal(v, after[k]) and v.dtype == after[k].dtype for k, v in before.items())
 
 
+@pytest.mark.parametrize("kind", ["stage1_amp", "stage3_amp"])
+def test_mixed_precision_steps_run_the_networks_in_bf16(kind):
+    """The amp kinds are the trainer's train.precision=bf16 step: same draw, the photometric
+    terms equal to bf16 rounding, networks channels-last, float32 master weights."""
+    cfg = monopp_config(H, W, 18, 18, 18)
+    fp32 = kind.removesuffix("_amp")
+    runners = make_runners(cfg, kinds=(fp32, kind))
+    batch = synthetic_batch(H, W, 1)
+    model = runners[kind].module
+    convs = [m for m in model.modules() if isinstance(m, nn.Conv2d) and m.kernel_size != (1, 1)]
+    assert convs and all(c.weight.is_contiguous(memory_format=torch.channels_last) for c in convs)
+    stage = cfg.schedule.warmup if kind == "stage1_amp" else cfg.schedule.distill
+    with torch.no_grad():
+        ref = runners[fp32].module(batch, stage).terms
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            amp = model(batch, stage).terms
+    # the continuous terms agree to bf16 rounding; L_homo is left out: its M_flat is a
+    # threshold on the normals of an untrained, nearly constant depth, which rounding flips
+    for term in ("mono", "smooth_disp"):
+        assert float(amp[term]) == pytest.approx(float(ref[term]), rel=0.01), term
+    seen = []
+    hook = convs[0].register_forward_hook(lambda m, i, o: seen.append(o.dtype))
+    loss = runners[kind].step(batch)
+    hook.remove()
+    assert seen == [torch.bfloat16] and math.isfinite(loss)  # the runner's step is autocast
+    assert model.cfg.model.frozen_teacher_precision == ("bf16" if kind == "stage3_amp" else "fp32")
+    trained = [p for g in runners[kind].optimizer.param_groups for p in g["params"]]
+    assert all(p.dtype == torch.float32 and p.grad is not None for p in trained[:5])
+
+
 TINY = Settings.quick(
     height=H,
     width=W,
@@ -220,13 +250,21 @@ def test_a_quick_run_has_the_documented_json(tiny_result):
     train = r["train"]
     from monopp.deploy.paths import cpu_has_bf16
 
-    bf16 = ("stage3_bf16",) if cpu_has_bf16() else ()  # timed where bf16 is native
+    # timed where bf16 is native
+    bf16 = ("stage3_bf16", "stage1_amp", "stage3_amp") if cpu_has_bf16() else ()
     assert ("stage3_bf16_ratio" in train) == bool(bf16)
+    assert ("stage1_amp_ratio" in train) == bool(bf16) == ("amp" in train)
     for stage in ("stage1", "stage3", *bf16):
         assert train[f"{stage}_ratio"] == pytest.approx(
             train[f"{stage}_step_s"] / train["baseline_step_s"]
         )
         assert train["peak_mib"][stage] > 0
+    for stage in ("stage1", "stage3"):
+        if bf16:  # the fp32 stage's time / the mixed-precision one's, in the same round
+            assert train[f"{stage}_amp_speedup"] == pytest.approx(
+                train[f"{stage}_step_s"] / train[f"{stage}_amp_step_s"]
+            )
+            assert f"{stage}_amp_overhead" not in train  # bf16 FLOPs are not fp32 FLOPs
     for stage in ("stage1", "stage3"):
         assert train["flops_ratio"][stage] > 1
     assert train["flops_ratio"]["stage1"] > train["flops_ratio"]["stage3"]
@@ -245,6 +283,9 @@ def test_a_quick_run_has_the_documented_json(tiny_result):
         "loader_ratio",
         "peak_vs_plain_gemm",
     } | {f"{k}_ratio" for k in bf16}
+    if bf16:  # the issue's mixed-precision bounds, reported, not "done when"
+        assert r["targets"]["stage1_amp_ratio"]["target"] == "<= 1.3"
+        assert r["targets"]["stage3_amp_ratio"]["target"] == "<= 0.8"
     done = {n for n, t in r["targets"].items() if t["done_when"]}
     assert done == {
         "fp32_efficiency", "stage1_overhead", "stage3_overhead", "loader_ratio",

@@ -34,6 +34,8 @@ TARGETS = {
     "inference_best_ratio_min": 3.0,
     "stage1_ratio_max": 2.3,
     "stage3_ratio_max": 1.5,
+    "stage1_amp_ratio_max": 1.3,
+    "stage3_amp_ratio_max": 0.8,
 }
 """The targets. "Done when" (relative to this machine, so they hold on any CPU): the fastest
 valid float32 inference path reaches >= 70 % of the machine's float32 GEMM peak; each stage's
@@ -42,7 +44,12 @@ overhead (time ratio / FLOP ratio to the baseline step) is <= 1.15; the loader d
 tolerance of :mod:`monopp.perf.inference`); the GEMM peak agrees with numpy's float32 matmul
 within 30 % (``peak_agreement_max``). Reported only (:data:`SUPERSEDED`): the earlier
 fixed ratios, fastest path >= 3x the baseline and stage 1 <= 2.3x / stage 3 <= 1.5x the
-baseline step."""
+baseline step. Reported where bf16 is native (:data:`REPORTED`, not "done when" checks):
+the whole step under ``train.precision = "bf16"``, stage 1 <= 1.3x and stage 3 <= 0.8x the
+float32 baseline step."""
+
+REPORTED = ("stage1_amp_ratio", "stage3_amp_ratio")
+"""Targets the benchmark reports that are not "done when" checks and replace nothing."""
 
 SUPERSEDED = {
     "inference_best_ratio": "fp32_efficiency",
@@ -114,7 +121,7 @@ def _target(name: str, value: float, bound: float, at_least: bool) -> dict[str, 
         "value": value,
         "target": f"{'>=' if at_least else '<='} {bound}",
         "met": value >= bound if at_least else value <= bound,
-        "done_when": name not in SUPERSEDED,
+        "done_when": name not in SUPERSEDED and name not in REPORTED,
     }
     if name in SUPERSEDED:
         entry["superseded_by"] = SUPERSEDED[name]
@@ -155,7 +162,7 @@ def evaluate_targets(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
                 f"{stage}_overhead", train[f"{stage}_overhead"],
                 TARGETS[f"{stage}_overhead_max"], False,
             )  # fmt: skip
-    for stage in ("stage1", "stage3", "stage3_bf16"):
+    for stage in ("stage1", "stage3", "stage3_bf16", "stage1_amp", "stage3_amp"):
         if train.get(f"{stage}_ratio") is not None:
             bound = TARGETS[f"{stage.removesuffix('_bf16')}_ratio_max"]
             out[f"{stage}_ratio"] = _target(f"{stage}_ratio", train[f"{stage}_ratio"], bound, False)
@@ -291,12 +298,16 @@ def _train_rows(train: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     ]  # fmt: skip
     rows = []
     for key, t in train.get("sizes", {}).items():
-        for kind in ("baseline", "stage1", "stage3", "stage3_bf16"):
+        for kind in ("baseline", "stage1", "stage3", "stage3_bf16", "stage1_amp", "stage3_amp"):
             if f"{kind}_step_s" not in t:
                 continue
             flops = t.get("flops", {}).get(f"{kind}_ratio")
             ratio = "1.00" if kind == "baseline" else _f(t.get(f"{kind}_ratio"), 2)
-            if flops is not None:
+            if kind.endswith("_amp"):
+                # the FLOPs run at bf16 speed: the fp32 stage's time / this one's instead
+                if t.get(f"{kind}_speedup") is not None:
+                    ratio += f" ({t[f'{kind}_speedup']:.2f}x faster than fp32)"
+            elif flops is not None:
                 ratio += f" (FLOPs {flops:.2f})"
             rows.append(
                 [
@@ -304,7 +315,9 @@ def _train_rows(train: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
                     str(t["batch_size"]),
                     {"baseline": "baseline (Monodepth2)", "stage1": "stage 1 (teacher trains)",
                      "stage3": "stage 3 (teacher frozen)",
-                     "stage3_bf16": "stage 3, frozen teacher in bf16"}[kind],
+                     "stage3_bf16": "stage 3, frozen teacher in bf16",
+                     "stage1_amp": "stage 1, train.precision=bf16",
+                     "stage3_amp": "stage 3, train.precision=bf16"}[kind],
                     _f(t[f"{kind}_step_s"], 3),
                     ratio,
                     "1.00" if kind == "baseline" else _f(t.get(f"{kind}_overhead"), 2),

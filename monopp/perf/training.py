@@ -40,6 +40,7 @@ from monopp.networks import DepthDecoder, PoseNet, ResNetEncoder, disp_to_depth
 from monopp.perf.flops import count_flops, overhead
 
 __all__ = [
+    "AMP_KINDS",
     "BaselineStep",
     "StepRunner",
     "benchmark_training",
@@ -53,8 +54,14 @@ __all__ = [
 ]
 
 STEP_KINDS = ("baseline", "stage1", "stage3")
-EXTRA_KINDS = ("stage3_bf16",)
-"""Measured on request: stage 3 with ``model.frozen_teacher_precision = "bf16"``."""
+AMP_KINDS = ("stage1_amp", "stage3_amp")
+"""The whole step under mixed precision (``train.precision = "bf16"``, as the trainer runs it):
+the networks under bfloat16 autocast in channels-last memory, the planar-parallax geometry and
+the losses in float32 (:meth:`monopp.method.MonoPP.forward`); stage 3 also with the frozen
+teacher's weights cast to bfloat16 once (``model.frozen_teacher_precision = "bf16"``)."""
+EXTRA_KINDS = ("stage3_bf16", *AMP_KINDS)
+"""Measured on request: stage 3 with ``model.frozen_teacher_precision = "bf16"`` alone, and
+the mixed-precision steps of :data:`AMP_KINDS`."""
 
 
 def synthetic_batch(height: int, width: int, batch_size: int = 1, seed: int = 0) -> Batch:
@@ -183,12 +190,28 @@ class StepRunner:
         return total
 
 
-def _monopp_loss(model: MonoPP, stage: StageConfig) -> Callable[[Batch], Tensor]:
-    return lambda batch: model(batch, stage).loss
+def _monopp_loss(
+    model: MonoPP, stage: StageConfig, autocast: torch.dtype | None = None
+) -> Callable[[Batch], Tensor]:
+    if autocast is None:
+        return lambda batch: model(batch, stage).loss
+    device_type = next(model.parameters()).device.type
+
+    def loss(batch: Batch) -> Tensor:
+        # what Trainer.train_step does under train.precision = "bf16"
+        with torch.autocast(device_type, dtype=autocast):
+            return model(batch, stage).loss
+
+    return loss
 
 
 def make_runners(
-    cfg: Config, device: torch.device | str = "cpu", kinds=STEP_KINDS, seed: int = 0
+    cfg: Config,
+    device: torch.device | str = "cpu",
+    kinds=STEP_KINDS,
+    seed: int = 0,
+    amp_dtype: torch.dtype = torch.bfloat16,
+    amp_channels_last: bool = True,
 ) -> dict[str, StepRunner]:
     """The baseline and the MonoPP stage-1 / stage-3 steps, each with its own networks.
 
@@ -197,8 +220,12 @@ def make_runners(
             range, encoder depths and scale count).
         device: Where the networks live.
         kinds: Which of "baseline", "stage1", "stage3", "stage3_bf16" (stage 3 with the
-            frozen teacher in bfloat16) to build.
+            frozen teacher in bfloat16), "stage1_amp" and "stage3_amp" (the whole step under
+            ``amp_dtype`` autocast, :data:`AMP_KINDS`) to build.
         seed: Initialisation seed (every kind starts from the same draw).
+        amp_dtype: The autocast precision of the amp kinds (bfloat16; float16 on CUDA
+            would also need the trainer's gradient scaler, not timed here).
+        amp_channels_last: Whether the amp kinds' networks are channels-last.
     """
     m, lr = cfg.model, cfg.optim.learning_rate
     runners = {}
@@ -214,19 +241,22 @@ def make_runners(
                 cfg.loss.disp_smoothness,
             ).to(device)
             params, loss = list(net.parameters()), net.forward
-        elif kind in ("stage1", "stage3", "stage3_bf16"):
-            if kind == "stage3_bf16":
+        elif kind in ("stage1", "stage3", "stage3_bf16", *AMP_KINDS):
+            amp = kind in AMP_KINDS
+            if kind == "stage3_bf16" or (kind == "stage3_amp" and amp_dtype == torch.bfloat16):
                 net = MonoPP(_with_model(cfg, frozen_teacher_precision="bf16")).to(device)
             else:
                 net = MonoPP(cfg).to(device)
-            if kind == "stage1":
+            if amp and amp_channels_last:
+                net = net.to(memory_format=torch.channels_last)
+            if kind.startswith("stage1"):
                 stage = cfg.schedule.warmup
                 params = net.student_parameters() + net.teacher_parameters()
             else:
                 stage = cfg.schedule.distill
                 net.freeze_teacher()
                 params = net.student_parameters()
-            loss = _monopp_loss(net, stage)
+            loss = _monopp_loss(net, stage, amp_dtype if amp else None)
         else:
             known = ", ".join(STEP_KINDS + EXTRA_KINDS)
             raise ValueError(f"unknown step kind {kind!r}; known: {known}")
@@ -375,6 +405,7 @@ def benchmark_training(
     memory: bool = True,
     kinds=STEP_KINDS,
     flops: bool = False,
+    amp_channels_last: bool = True,
 ) -> dict[str, Any]:
     """Step time (median seconds) and peak memory of the baseline and MonoPP stages 1 and 3.
 
@@ -390,20 +421,23 @@ def benchmark_training(
         kinds: The step kinds to run ("baseline" is needed for the ratios).
         flops: Also count each kind's forward + backward FLOPs (an untimed pass each), their
             ratios to the baseline (the ratio the step times would have if every FLOP cost
-            the same) and each stage's overhead: its time ratio / its FLOP ratio.
+            the same) and each stage's overhead: its time ratio / its FLOP ratio (not for the
+            amp kinds, whose FLOPs run at another precision's speed than the baseline's).
+        amp_channels_last: Whether the amp kinds' networks are channels-last.
 
     Returns:
         {"height", "width", "batch_size", "repeats", "<kind>_step_s", "<kind>_times_s",
         "<stage>_ratio" (stage time / baseline time, the median of the rounds' ratios),
         "<kind>_peak_mib",
         "<kind>_state_mib", "<kind>_samples_per_s", "loss" (per kind, the last value),
+        "<stage>_amp_speedup" (the float32 stage's time / the amp stage's, per round),
         "flops" ({"<kind>_gflop", "<stage>_ratio"}, with ``flops``), "<stage>_overhead"
         (``<stage>_ratio`` / ``flops["<stage>_ratio"]``, with ``flops``)}.
     """
     device = torch.device(device)
     cfg = monopp_config(height, width, *layers)
     batch = synthetic_batch(height, width, batch_size).to(device)
-    runners = make_runners(cfg, device, kinds)
+    runners = make_runners(cfg, device, kinds, amp_channels_last=amp_channels_last)
     losses: dict[str, float] = {}
 
     def call(runner: StepRunner) -> Callable[[], None]:
@@ -430,6 +464,10 @@ def benchmark_training(
         for name in times:
             if name != "baseline":
                 out[f"{name}_ratio"] = paired_ratio(times[name], times["baseline"])
+    for name in AMP_KINDS:
+        fp32 = name.removesuffix("_amp")
+        if name in times and fp32 in times:
+            out[f"{name}_speedup"] = paired_ratio(times[fp32], times[name])
     for name, runner in runners.items():
         peak = peak_step_memory(call(runner), device) if memory else None
         out[f"{name}_peak_mib"] = None if peak is None else peak / 2**20
@@ -443,7 +481,7 @@ def benchmark_training(
                 {f"{n}_ratio": c / counts["baseline"] for n, c in counts.items() if n != "baseline"}
             )
             for name in counts:
-                if name != "baseline" and f"{name}_ratio" in out:
+                if name not in ("baseline", *AMP_KINDS) and f"{name}_ratio" in out:
                     out[f"{name}_overhead"] = overhead(
                         out[f"{name}_ratio"], out["flops"][f"{name}_ratio"]
                     )

@@ -45,6 +45,8 @@ class Sample:
         dynamic_mask: [1,H,W] bool, pixels on moving objects, or None.
         flipped: whether the images were mirrored.
         name: a printable identifier (e.g. the split line).
+        pose_prior: {offset: [4,4]} two-view T_src_tgt (rotation and unit translation; NaN
+            where the estimate failed), or None (``schedule.<stage>.prior``).
     """
 
     target: Tensor
@@ -59,6 +61,7 @@ class Sample:
     dynamic_mask: Tensor | None = None
     flipped: bool = False
     name: str = ""
+    pose_prior: dict[int, Tensor] | None = None
 
 
 @dataclass
@@ -79,6 +82,7 @@ class Batch:
         dynamic_mask: [B,1,H,W] bool or None.
         flipped: [B] bool.
         names: the samples' identifiers.
+        pose_prior: {offset: [B,4,4]} two-view T_src_tgt (NaN rows where none) or None.
     """
 
     target: Tensor
@@ -93,6 +97,7 @@ class Batch:
     dynamic_mask: Tensor | None = None
     flipped: Tensor = field(default_factory=lambda: torch.zeros(0, dtype=torch.bool))
     names: list[str] = field(default_factory=list)
+    pose_prior: dict[int, Tensor] | None = None
 
     @property
     def batch_size(self) -> int:
@@ -202,4 +207,5 @@ def collate(samples: Sequence[Sample]) -> Batch:
         dynamic_mask=_stack_optional([s.dynamic_mask for s in samples]),
         flipped=torch.tensor([s.flipped for s in samples], dtype=torch.bool),
         names=[s.name for s in samples],
+        pose_prior=_stack_dicts([s.pose_prior for s in samples]),
     )

@@ -50,6 +50,7 @@ from monopp.losses import (
     homography_loss,
     mono_loss,
     photometric_error,
+    pose_prior_loss,
     pp_loss,
     residual_loss,
     shared_target_statistics,
@@ -60,7 +61,7 @@ from monopp.networks.precision import Float32
 
 __all__ = ["MonoPP", "StepOutput", "TERM_NAMES"]
 
-TERM_NAMES = ("mono", "res", "pp", "homo", "consist", "smooth_disp", "smooth_flow")
+TERM_NAMES = ("mono", "res", "pp", "homo", "consist", "smooth_disp", "smooth_flow", "prior")
 
 
 @dataclass
@@ -154,6 +155,8 @@ class MonoPP(nn.Module):
         self.pose_net = PoseNet(
             m.pose_encoder_layers, m.pretrained, m.pose_translation_scale, m.pose_rotation_scale
         )
+        if m.initial_speed > 0:
+            self.pose_net.start_at_speed(m.initial_speed)
         self.has_teacher = m.teacher
         if m.teacher:
             self.warp_encoder = ResNetEncoder(m.warp_encoder_layers, m.pretrained)
@@ -439,6 +442,7 @@ class MonoPP(nn.Module):
             "consist": stage.consist,
             "smooth_disp": cfg_l.disp_smoothness,
             "smooth_flow": cfg_l.flow_smoothness,
+            "prior": stage.prior,
         }
         use_teacher = self.has_teacher and (
             stage.res > 0
@@ -502,6 +506,13 @@ class MonoPP(nn.Module):
 
         # 5-6. masks and terms, averaged over scales
         terms = {name: target.new_zeros(()) for name in TERM_NAMES}
+        if weights["prior"] > 0:
+            if batch.pose_prior is None:
+                raise ValueError(
+                    "this stage's prior weight is > 0 but the batch has no pose_prior: build "
+                    "the dataset with two_view=monopp.data.loader.two_view_settings(cfg)"
+                )
+            terms["prior"] = pose_prior_loss(poses, batch.pose_prior)
         static = None
         if use_teacher and (stage.static_mask or stage.consist > 0 or teacher_depth):
             static, depth_pp_best = self._static_mask(

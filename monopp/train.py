@@ -202,6 +202,7 @@ def _train(cfg, args, overrides: list[str]) -> int:
     from monopp.config import config_from_dict
     from monopp.data import build_dataset
     from monopp.data.images import DataError
+    from monopp.data.loader import two_view_settings
     from monopp.data.splits import SplitError, split_path
     from monopp.trainer import Trainer, incompatible_fields
     from monopp.utils.checkpoint import load_checkpoint
@@ -265,7 +266,8 @@ def _train(cfg, args, overrides: list[str]) -> int:
                 ensure_dataset(cfg.data)
             else:  # torchrun: rank 0 generates, the others wait for it
                 wait_for_dataset(cfg.data, timeout_s=cfg.train.ddp_timeout_s)
-        train_set = build_dataset(cfg.data, mode="train")
+        two_view = two_view_settings(cfg)  # the pose prior's two-view estimates, if used
+        train_set = build_dataset(cfg.data, mode="train", two_view=two_view)
         if not Path(cfg.data.data_path).is_dir():
             raise UsageError(f"data.data_path '{cfg.data.data_path}' is not a folder")
         _check_data(train_set, "training")
@@ -274,7 +276,8 @@ def _train(cfg, args, overrides: list[str]) -> int:
         except SplitError:
             val_set = None  # the split has no validation list
         else:
-            val_set = build_dataset(cfg.data, mode="val", load_depth=True)  # GT where present
+            # GT where present
+            val_set = build_dataset(cfg.data, mode="val", load_depth=True, two_view=two_view)
             _check_data(val_set, "validation")
     except (SplitError, DataError, FileNotFoundError, ValueError) as error:
         raise UsageError(_one_line(error)) from None

@@ -25,7 +25,14 @@ from synthetic_samples import scene_sample
 from monopp.batch import collate
 from monopp.config import load_config
 from monopp.geometry import warp_with_depth
-from monopp.losses import automask, consistency_loss, masked_mean, photometric_error
+from monopp.geometry.pose import axis_angle_to_matrix
+from monopp.losses import (
+    automask,
+    consistency_loss,
+    masked_mean,
+    photometric_error,
+    pose_prior_loss,
+)
 from monopp.method import TERM_NAMES, MonoPP
 
 WEIGHTS = [
@@ -33,6 +40,7 @@ WEIGHTS = [
     "schedule.homography.mono=1.1", "schedule.homography.res=0.6",
     "schedule.homography.pp=0.4", "schedule.homography.homo=2.5",
     "schedule.distill.mono=0.8", "schedule.distill.homo=1.7", "schedule.distill.consist=0.45",
+    "schedule.warmup.prior=0.35", "schedule.distill.prior=0.15",
     "loss.disp_smoothness=0.01", "loss.flow_smoothness=0.02",
 ]  # fmt: skip
 
@@ -64,7 +72,15 @@ def base():
 
 @pytest.fixture(scope="module")
 def batch():
-    return collate([scene_sample(0), scene_sample(1)])
+    # a two-view prior of a 1.7 deg turn straight ahead for every pair (none for one pair)
+    prior = torch.eye(4).repeat(2, 1, 1)
+    prior[:, :3, :3] = axis_angle_to_matrix(torch.tensor([[0.0, 0.03, 0.0]] * 2))
+    prior[:, 2, 3] = -1.0
+    missing = prior.clone()
+    missing[1] = float("nan")
+    return dataclasses.replace(
+        collate([scene_sample(0), scene_sample(1)]), pose_prior={-1: missing, 1: prior}
+    )
 
 
 def stage(model, name, **changes):
@@ -88,7 +104,8 @@ def test_loss_is_the_weighted_sum_of_the_terms(base, batch, name):
     st, loss_cfg = stage(model, name), model.cfg.loss
     expected = {"mono": st.mono, "res": st.res, "pp": st.pp, "homo": st.homo,
                 "consist": st.consist, "smooth_disp": loss_cfg.disp_smoothness,
-                "smooth_flow": loss_cfg.flow_smoothness if st.train_teacher else 0.0}  # fmt: skip
+                "smooth_flow": loss_cfg.flow_smoothness if st.train_teacher else 0.0,
+                "prior": st.prior}  # fmt: skip
     assert out.weights == expected
     total = sum(expected[k] * float(out.terms[k].detach()) for k in TERM_NAMES)
     assert float(out.loss.detach()) == pytest.approx(total, rel=1e-6)
@@ -103,6 +120,23 @@ def test_loss_is_the_weighted_sum_of_the_terms(base, batch, name):
         assert (g is None) == (h is None)
         if g is not None:
             assert torch.allclose(g, h, rtol=1e-5, atol=1e-10)
+
+
+def test_the_pose_prior_reads_the_poses_of_l_mono(base, batch):
+    out, _ = run(base, batch, "warmup", teacher_depth=False)
+    expected = pose_prior_loss(out.poses, batch.pose_prior)
+    assert float(out.terms["prior"].detach()) == pytest.approx(float(expected.detach()), rel=1e-6)
+    # its gradient reaches the pose net, and only the pose net
+    model_out, model = run(base, batch, "warmup", teacher_depth=False)
+    grads = torch.autograd.grad(model_out.terms["prior"], list(model.parameters()),
+                                allow_unused=True)  # fmt: skip
+    named = dict(zip([n for n, _ in model.named_parameters()], grads, strict=True))
+    reached = {n.split(".")[0] for n, g in named.items() if g is not None and g.abs().sum() > 0}
+    assert reached == {"pose_net"}
+    # a weight without estimates is refused by name, not silently a zero term
+    bare = dataclasses.replace(batch, pose_prior=None)
+    with pytest.raises(ValueError, match="prior weight"):
+        run(base, bare, "warmup", teacher_depth=False)
 
 
 def test_flow_smoothness_is_on_while_the_teacher_trains_and_off_once_frozen(base, batch):

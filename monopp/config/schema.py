@@ -122,6 +122,10 @@ class ModelConfig:
         initial_depth: Depth in metres the student predicts everywhere before training (its
             disparity heads start there); 0 = the plain sigmoid start (about 0.2 m with the
             default range), which suits scale-less training but is far from metres.
+        initial_speed: Metres per frame straight ahead that the pose net predicts before
+            training (its translation bias); 0 = no motion (Monodepth2). On a short clip
+            L_homo is flat in the length below about half the true one, so a pose net that
+            starts at zero can stay there (README "Real video").
         pose_translation_scale: Multiplier of the pose head's translation output (metres per
             unit); Monodepth2 uses 0.01 for rotation and translation alike.
         pose_rotation_scale: Multiplier of the pose head's axis-angle output (radians per
@@ -155,6 +159,7 @@ class ModelConfig:
     flow_max: float = 100.0
     num_scales: int = 4
     initial_depth: float = 0.0
+    initial_speed: float = 0.0
     pose_translation_scale: float = 0.01
     pose_rotation_scale: float = 0.01
     road_normal: Literal["given", "learned", "motion", "depth"] = "given"
@@ -186,6 +191,28 @@ class FlatMaskConfig:
     rescale_to_height: bool = True
     trapezoid: tuple[float, ...] = (0.55, 0.35, 0.65, 1.0, 0.0, 1.0)
     prior_fallback: float = 0.0
+
+
+@dataclass(frozen=True)
+class TwoViewConfig:
+    """The two-view pose estimate behind ``schedule.<stage>.prior``.
+
+    :mod:`monopp.geometry.two_view`: ORB matches, essential matrix, rotation and direction.
+
+    Attributes:
+        features: ORB features detected per native frame (>= 100).
+        ratio: Lowe's ratio test of the matches, in (0, 1].
+        min_inliers: Fewest RANSAC inliers of an accepted estimate (>= 8).
+        min_parallax_px: Smallest median displacement of the inliers in native pixels (>= 0):
+            below it the frames barely moved and the direction of travel is undetermined.
+        ransac_px: RANSAC threshold of the epipolar error in native pixels (> 0).
+    """
+
+    features: int = 3000
+    ratio: float = 0.75
+    min_inliers: int = 50
+    min_parallax_px: float = 1.0
+    ransac_px: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -221,6 +248,8 @@ class LossConfig:
         min_translation: Pose translation in metres below which a pair contributes nothing to
             the teacher losses (>= 0).
         flat: The flat-area mask.
+        two_view: The two-view pose estimate of the pose prior (read only when a stage's
+            ``prior`` weight is > 0).
     """
 
     ssim_alpha: float = 0.85
@@ -238,6 +267,7 @@ class LossConfig:
     static_delta: float = 0.2
     min_translation: float = 0.1
     flat: FlatMaskConfig = field(default_factory=FlatMaskConfig)
+    two_view: TwoViewConfig = field(default_factory=TwoViewConfig)
 
 
 @dataclass(frozen=True)
@@ -253,6 +283,10 @@ class StageConfig:
         homo: Weight of L_homo, the homography loss on flat pixels (>= 0).
         consist: Weight of L_consist, student-teacher depth consistency (>= 0).
         static_mask: Whether L_mono is masked by M_static.
+        prior: Weight of the pose prior (>= 0; not in the paper): the pose net's rotation and
+            direction of travel against the classical two-view estimate of each pair
+            (``loss.two_view``), never its length, which stays L_homo's: a from-scratch pose
+            net on a short turning clip does not find the turn (README "Real video").
         homo_pose_grad: ``loss.homo_pose_grad`` for this stage ("full" or "translation");
             "default" takes the loss's. E.g. "translation" in the warm-up and "full" after
             it (from a zero pose the road loss prefers no rotation, from the true translation
@@ -269,6 +303,7 @@ class StageConfig:
     consist: float = 0.0
     static_mask: bool = False
     homo_pose_grad: Literal["default", "full", "translation"] = "default"
+    prior: float = 0.0
 
 
 def _stage(**values: Any) -> Any:

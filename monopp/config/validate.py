@@ -82,6 +82,8 @@ def _validate(cfg: Config, rejected: Iterable[str] = ()) -> list[ConfigProblem]:
     check(m.initial_depth == 0 or m.min_depth < m.initial_depth < m.max_depth,
           "model.initial_depth", "0 or a depth between model.min_depth and model.max_depth",
           reads=("model.min_depth", "model.max_depth"))
+    check(m.initial_speed >= 0, "model.initial_speed", "0 (no motion) or a speed in metres "
+          "per frame")
     check(m.pose_translation_scale > 0, "model.pose_translation_scale", "a positive factor")
     check(m.pose_rotation_scale > 0, "model.pose_rotation_scale", "a positive factor")
 
@@ -108,9 +110,20 @@ def _validate(cfg: Config, rejected: Iterable[str] = ()) -> list[ConfigProblem]:
         check(x_bottom_left < x_bottom_right, "loss.flat.trapezoid",
               "x_bottom_left < x_bottom_right")
 
+    tv = lo.two_view
+    check(tv.features >= 100, "loss.two_view.features", "at least 100 features")
+    check(0 < tv.ratio <= 1, "loss.two_view.ratio", "a ratio in (0, 1]")
+    check(tv.min_inliers >= 8, "loss.two_view.min_inliers", "at least 8 inliers")
+    check(tv.min_parallax_px >= 0, "loss.two_view.min_parallax_px", "a non-negative distance")
+    check(tv.ransac_px > 0, "loss.two_view.ransac_px", "a positive distance in pixels")
+    if any(stage.prior > 0 for _, stage in cfg.schedule.stages):
+        check(cfg.data.dataset in ("folder", "kitti", "synthetic"), "data.dataset",
+              "'folder', 'kitti' or 'synthetic' when a stage's prior weight is > 0 (the "
+              "two-view estimate is read by those datasets, not by the Cityscapes one)")
+
     for name, stage in cfg.schedule.stages:
         check(stage.epochs >= 0, f"schedule.{name}.epochs", "a non-negative number of epochs")
-        for weight in ("mono", "res", "pp", "homo", "consist"):
+        for weight in ("mono", "res", "pp", "homo", "consist", "prior"):
             check(getattr(stage, weight) >= 0, f"schedule.{name}.{weight}",
                   "a non-negative loss weight")
 

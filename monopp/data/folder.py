@@ -55,6 +55,7 @@ from monopp.data.images import IMAGE_EXTENSIONS, DataError, load_rgb
 from monopp.data.splits import KittiItem, parse_kitti_split, write_split
 from monopp.data.transforms import Augmentation, make_sample
 from monopp.geometry import Intrinsics
+from monopp.geometry.two_view import TwoViewPoses, TwoViewSettings
 from monopp.utils.cli import OneLineParser
 
 __all__ = [
@@ -198,6 +199,8 @@ class FolderDataset(Dataset):
         contrast: Jitter contrast strength.
         saturation: Jitter saturation strength.
         hue: Jitter hue strength.
+        two_view: Also estimate each source's two-view pose (``Sample.pose_prior``, for
+            ``schedule.<stage>.prior``) with these settings; None = not estimated.
     """
 
     def __init__(
@@ -218,6 +221,7 @@ class FolderDataset(Dataset):
         contrast: float = 0.2,
         saturation: float = 0.2,
         hue: float = 0.1,
+        two_view: TwoViewSettings | None = None,
     ):
         if mode not in ("train", "val", "test"):
             raise ValueError(f"mode must be 'train', 'val' or 'test', got {mode!r}")
@@ -242,6 +246,7 @@ class FolderDataset(Dataset):
             saturation=saturation,
             hue=hue,
         )
+        self.two_view = None if two_view is None or mode == "test" else TwoViewPoses(two_view)
         self._frames: dict[str, list[Path] | _Video] = {}
         self._cameras: dict[str, dict[str, Any]] = {}
 
@@ -336,6 +341,11 @@ class FolderDataset(Dataset):
         intrinsics = Intrinsics(torch.as_tensor(K, dtype=torch.float64)[None], ref_h, ref_w)
         return intrinsics.scaled(height, width).to(dtype=torch.float32)
 
+    def _pose_prior(self, key: str, frames, K) -> dict | None:
+        if self.two_view is None:
+            return None
+        return self.two_view(key, frames, K.detach().cpu().numpy())
+
     def __getitem__(self, index: int) -> Sample:
         item = self.items[index]
         frames = self._load(item, (0, *self.source_frames))
@@ -356,6 +366,7 @@ class FolderDataset(Dataset):
             roll,
             aug,
             name=item.line.text,
+            pose_prior=self._pose_prior(item.line.text, frames, intrinsics.K[0]),
         )
 
 

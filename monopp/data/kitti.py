@@ -41,6 +41,7 @@ from monopp.data.images import DataError, load_depth_png, load_mask_png, load_rg
 from monopp.data.splits import KittiItem, parse_kitti_split
 from monopp.data.transforms import Augmentation, make_sample
 from monopp.geometry import Intrinsics
+from monopp.geometry.two_view import TwoViewPoses, TwoViewSettings
 
 __all__ = [
     "KITTI_NORMALIZED_K",
@@ -201,6 +202,8 @@ class KittiRawDataset(Dataset):
         saturation: Jitter saturation strength.
         hue: Jitter hue strength.
         load_depth: Read ``proj_depth/groundtruth`` depth when present (default: mode "test").
+        two_view: Also estimate each source's two-view pose (``Sample.pose_prior``, for
+            ``schedule.<stage>.prior``) with these settings; None = not estimated.
     """
 
     def __init__(
@@ -223,6 +226,7 @@ class KittiRawDataset(Dataset):
         saturation: float = 0.2,
         hue: float = 0.1,
         load_depth: bool | None = None,
+        two_view: TwoViewSettings | None = None,
     ):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -236,6 +240,7 @@ class KittiRawDataset(Dataset):
         self.source_frames = () if mode == "test" else tuple(int(o) for o in source_frames)
         if 0 in self.source_frames:
             raise ValueError("source_frames must not contain 0 (the target)")
+        self.two_view = None if two_view is None or mode == "test" else TwoViewPoses(two_view)
         self.image_ext = image_ext.lstrip(".")
         self.intrinsics = intrinsics
         self.camera = (float(camera_height), float(camera_pitch_deg), float(camera_roll_deg))
@@ -356,6 +361,11 @@ class KittiRawDataset(Dataset):
             raise DataError(f"frame {frame} (offset {offset:+d}) does not exist: needed by {where}")
         return load_rgb(self.image_path(item, frame), where)
 
+    def _pose_prior(self, key: str, frames, K) -> dict | None:
+        if self.two_view is None:
+            return None
+        return self.two_view(key, frames, K.detach().cpu().numpy())
+
     def __getitem__(self, index: int) -> Sample:
         item = self.items[index]
         offsets = (0, *self.source_frames)
@@ -405,4 +415,5 @@ class KittiRawDataset(Dataset):
             depth_gt=depth,
             poses_gt=poses_gt,
             dynamic_mask=dynamic,
+            pose_prior=self._pose_prior(item.line.text, frames, K.K[0]),
         )

@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -23,11 +24,12 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from monopp.batch import collate
-from monopp.config import DataConfig
+from monopp.config import Config, DataConfig
 from monopp.data.splits import split_path
 from monopp.data.transforms import image_dtype
+from monopp.geometry.two_view import TwoViewSettings
 
-__all__ = ["build_dataset", "build_loader", "dataset_kind"]
+__all__ = ["build_dataset", "build_loader", "dataset_kind", "two_view_settings"]
 
 MODES = ("train", "val", "test")
 
@@ -48,11 +50,19 @@ def dataset_kind(cfg: DataConfig) -> str:
     return "kitti" if any(root.glob("*/calib_cam_to_cam.txt")) else "cityscapes"
 
 
+def two_view_settings(cfg: Config) -> TwoViewSettings | None:
+    """The two-view estimate's settings when some stage trains with the pose prior, else None."""
+    if not any(stage.prior > 0 for _, stage in cfg.schedule.stages):
+        return None
+    return TwoViewSettings(**dataclasses.asdict(cfg.loss.two_view))
+
+
 def build_dataset(
     cfg: DataConfig,
     split: str | Path | None = None,
     mode: str = "train",
     load_depth: bool | None = None,
+    two_view: TwoViewSettings | None = None,
 ) -> Dataset:
     """The dataset of a config for one mode.
 
@@ -62,6 +72,9 @@ def build_dataset(
         mode: "train" (augmented), "val" (no augmentation) or "test" (target only, GT depth).
         load_depth: Read ground-truth depth maps when present (default: mode "test"; KITTI
             layout and the Cityscapes test set).
+        two_view: Estimate each sample's two-view source poses (``Sample.pose_prior``) with
+            these settings (:func:`two_view_settings` of the config; KITTI layout and folder
+            datasets only).
 
     Returns:
         A map-style dataset of :class:`monopp.batch.Sample`.
@@ -98,11 +111,17 @@ def build_dataset(
             image_ext=cfg.image_ext,
             intrinsics=cfg.intrinsics,
             load_depth=load_depth,
+            two_view=two_view,
             **size,
             **camera,
             **augment,
         )
     if kind == "cityscapes":
+        if two_view is not None:
+            raise ValueError(
+                "the two-view pose prior (schedule.<stage>.prior > 0) is not read by the "
+                f"Cityscapes dataset ({cfg.data_path}); use a folder or KITTI-layout dataset"
+            )
         from monopp.data.cityscapes import CityscapesEvalDataset, CityscapesPreprocessedDataset
 
         if mode == "test":
@@ -132,6 +151,7 @@ def build_dataset(
             path,
             source_frames=cfg.source_frames,
             mode=mode,
+            two_view=two_view,
             **size,
             **camera,
             **augment,

@@ -221,6 +221,14 @@ def flip_normal(normal: Tensor) -> Tensor:
     return out
 
 
+def _poses(poses: Mapping[int, np.ndarray], flip: bool) -> dict[int, Tensor]:
+    out = {}
+    for offset, T in poses.items():
+        T = torch.as_tensor(np.asarray(T, dtype=np.float64))
+        out[offset] = (flip_pose(T) if flip else T).float()
+    return out
+
+
 def make_sample(
     frames: Mapping[int, Image.Image],
     intrinsics: Intrinsics,
@@ -234,6 +242,7 @@ def make_sample(
     depth_gt: np.ndarray | None = None,
     poses_gt: Mapping[int, np.ndarray] | None = None,
     dynamic_mask: np.ndarray | None = None,
+    pose_prior: Mapping[int, np.ndarray] | None = None,
 ) -> Sample:
     """Turn the frames of one sample at native size into a :class:`Sample`.
 
@@ -251,6 +260,8 @@ def make_sample(
             at its own resolution (only mirrored).
         poses_gt: {offset: 4x4 T_src_tgt} for the source offsets, in the unflipped camera frame.
         dynamic_mask: [Hn,Wn] bool mask of moving objects; resized (nearest) to the training size.
+        pose_prior: {offset: 4x4 T_src_tgt} two-view estimates (unit translation, NaN where
+            none) in the unflipped camera frame (:class:`monopp.geometry.two_view.TwoViewPoses`).
 
     Returns:
         The sample; K, normal, poses, depth and mask describe the images as delivered.
@@ -291,12 +302,8 @@ def make_sample(
     if depth_gt is not None:
         array = np.ascontiguousarray(depth_gt[:, ::-1] if aug.flip else depth_gt, np.float32)
         depth = torch.from_numpy(array)[None]
-    poses = None
-    if poses_gt is not None:
-        poses = {}
-        for offset, T in poses_gt.items():
-            T = torch.as_tensor(np.asarray(T, dtype=np.float64))
-            poses[offset] = (flip_pose(T) if aug.flip else T).float()
+    poses = None if poses_gt is None else _poses(poses_gt, aug.flip)
+    prior = None if pose_prior is None else _poses(pose_prior, aug.flip)
     mask = None
     if dynamic_mask is not None:
         img = Image.fromarray(np.asarray(dynamic_mask, dtype=np.uint8) * 255)
@@ -316,6 +323,7 @@ def make_sample(
         normal=normal,
         depth_gt=depth,
         poses_gt=poses,
+        pose_prior=prior,
         dynamic_mask=mask,
         flipped=aug.flip,
         name=name,

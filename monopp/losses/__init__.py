@@ -7,6 +7,7 @@ from monopp.losses.photometric import (
     shared_target_statistics,
     ssim_error,
 )
+from monopp.losses.pose_prior import pose_prior_errors, pose_prior_loss
 from monopp.losses.smoothness import edge_aware_smoothness
 from monopp.losses.terms import (
     consistency_loss,
@@ -28,6 +29,8 @@ __all__ = [
     "mono_loss",
     "parallax_certainty",
     "photometric_error",
+    "pose_prior_errors",
+    "pose_prior_loss",
     "pp_loss",
     "residual_loss",
     "shared_target_statistics",

@@ -51,6 +51,15 @@ class PoseNet(nn.Module):
             nn.Conv2d(256, 6, 1),
         )
 
+    def start_at_speed(self, speed: float) -> None:
+        """Start at ``speed`` metres per frame straight ahead (the translation head's bias).
+
+        Forward motion brings points closer: T_later_earlier has t_z = -speed. The other
+        outputs keep their zero bias (no rotation, no sideways motion).
+        """
+        with torch.no_grad():
+            self.decoder[-1].bias[5] = -float(speed) / self.translation_scale
+
     def motion(self, earlier: Tensor, later: Tensor) -> tuple[Tensor, Tensor]:
         """Axis-angle [B,3] and translation [B,3] of T_later_earlier."""
         features = self.encoder(torch.cat([earlier, later], dim=1))

@@ -139,6 +139,7 @@ def test_flip_mirrors_images_k_normal_depth_mask_and_poses():
         depth_gt=depth,
         dynamic_mask=mask,
         poses_gt={-1: T, 1: np.linalg.inv(T)},
+        pose_prior={-1: T, 1: np.full((4, 4), np.nan)},  # a two-view estimate, one missing
     )
     plain = make_sample(frames, native_k(), 16, 32, 1.5, **kwargs)
     flipped = make_sample(
@@ -167,6 +168,10 @@ def test_flip_mirrors_images_k_normal_depth_mask_and_poses():
     Tf = flipped.poses_gt[-1].double()
     assert torch.allclose(Tf @ (M @ X), M @ (torch.from_numpy(T) @ X), atol=1e-5)
     assert Tf[0, 3] == pytest.approx(-0.3) and Tf[2, 3] == pytest.approx(1.0)
+    # the pose prior is mirrored like the GT poses, and a missing one stays missing
+    assert torch.allclose(flipped.pose_prior[-1], flipped.poses_gt[-1])
+    assert torch.allclose(plain.pose_prior[-1], plain.poses_gt[-1])
+    assert torch.isnan(flipped.pose_prior[1]).all()
 
 
 def test_flip_helpers_are_involutions():

@@ -73,6 +73,30 @@ def test_grey_frames_load_as_three_equal_channels(clip):
     assert np.array_equal(image[0], image[1]) and np.array_equal(image[1], image[2])
 
 
+def test_the_folder_dataset_gives_the_two_view_prior_of_each_source(clip):
+    from monopp.config import load_config
+    from monopp.data.loader import build_dataset, two_view_settings
+
+    split = clip / "prior" / "clip"
+    split.mkdir(parents=True)
+    (split / "train_files.txt").write_text("frames 3\n")
+    args = [f"data.data_path={clip / 'data'}", f"data.splits_dir={clip / 'prior'}"]
+    plain = load_config([str(ROOT / "configs/clip_cpu.yaml")], args)
+    assert two_view_settings(plain) is None  # no stage uses it: nothing is estimated
+    assert build_dataset(plain.data, mode="train")[0].pose_prior is None
+    cfg = load_config([str(ROOT / "configs/clip_cpu.yaml")], [*args, "schedule.warmup.prior=1"])
+    sample = build_dataset(cfg.data, mode="train", two_view=two_view_settings(cfg))[0]
+    poses = np.loadtxt(CLIP / "poses.txt").reshape(-1, 3, 4)
+    world = {k: np.vstack([poses[k], [0, 0, 0, 1]]) for k in (2, 3, 4)}
+    for offset, T in sample.pose_prior.items():
+        G = np.linalg.inv(world[3 + offset]) @ world[3]  # T_src_tgt
+        T = T.double().numpy()
+        cos = np.clip((np.trace(G[:3, :3].T @ T[:3, :3]) - 1) / 2, -1, 1)
+        assert np.degrees(np.arccos(cos)) < 0.4, offset  # measured: 0.08 (-1), 0.09 (+1)
+        # unit length, the direction within 10 deg (measured 0.2 / 5.2 deg)
+        assert T[:3, 3] @ G[:3, 3] / np.linalg.norm(G[:3, 3]) > np.cos(np.radians(10)), offset
+
+
 def test_split_train_check_and_pose_evaluation(clip):
     data, splits, run_dir = clip / "data", clip / "splits", clip / "run"
     run("-m", "monopp.data.folder", "--data-path", str(data),

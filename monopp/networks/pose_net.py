@@ -52,12 +52,13 @@ class PoseNet(nn.Module):
         )
 
     def start_at_speed(self, speed: float) -> None:
-        """Start at ``speed`` metres per frame straight ahead (the translation head's bias).
+        """Start at ``speed`` metres per frame straight ahead (the output layer's bias).
 
-        Forward motion brings points closer: T_later_earlier has t_z = -speed. The other
-        outputs keep their zero bias (no rotation, no sideways motion).
+        Forward motion brings points closer: T_later_earlier has t_z = -speed. The other five
+        outputs get a zero bias (no rotation, no sideways or vertical motion).
         """
         with torch.no_grad():
+            self.decoder[-1].bias.zero_()
             self.decoder[-1].bias[5] = -float(speed) / self.translation_scale
 
     def motion(self, earlier: Tensor, later: Tensor) -> tuple[Tensor, Tensor]:

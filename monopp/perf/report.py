@@ -412,7 +412,10 @@ def _sections(result: dict[str, Any], table) -> list[str]:
                 "met" if t["met"] else "NOT met"
             )
             if not t.get("done_when", True):
-                text += f" (reported only, superseded by {t.get('superseded_by')})"
+                replaced = t.get("superseded_by")
+                text += f" (reported only, superseded by {replaced})" if replaced else (
+                    " (reported only)"
+                )
             lines.append(text)
     for note in result.get("notes", []):
         lines.append(f"note: {note}")

@@ -97,6 +97,7 @@ def run_variant(name: str, overrides: list[str], args: argparse.Namespace) -> di
 
     from monopp.config import config_from_dict, load_config
     from monopp.data import build_dataset
+    from monopp.data.loader import two_view_settings
     from monopp.trainer import Trainer
     from monopp.utils.checkpoint import load_checkpoint
 
@@ -113,8 +114,9 @@ def run_variant(name: str, overrides: list[str], args: argparse.Namespace) -> di
             f"variant '{name}' changes {', '.join(bad)}, which act before the freeze: "
             f"a branch may change only {', '.join(BRANCH_FIELDS)} (or what --allow names)"
         )
-    train_set = build_dataset(cfg.data, mode="train")
-    val_set = build_dataset(cfg.data, mode="val", load_depth=True)
+    two_view = two_view_settings(cfg)  # the pose prior's estimates, where a stage uses it
+    train_set = build_dataset(cfg.data, mode="train", two_view=two_view)
+    val_set = build_dataset(cfg.data, mode="val", load_depth=True, two_view=two_view)
     trainer = Trainer(cfg, train_set, val_set, run_dir=out)
     trainer.load(args.checkpoint, check_config=False, state=state)
     first_distill = sum(s.epochs for n, s in cfg.schedule.stages if n != "distill")

@@ -184,7 +184,7 @@ def probe(cfg, steps: int = 3) -> dict[str, Any]:
     """
     import tempfile
 
-    from monopp.data.loader import build_dataset, build_loader
+    from monopp.data.loader import build_dataset, build_loader, two_view_settings
     from monopp.data.splits import SplitError, split_path
     from monopp.trainer import Trainer
 
@@ -193,12 +193,13 @@ def probe(cfg, steps: int = 3) -> dict[str, Any]:
         from monopp.data.synthetic import ensure_dataset
 
         ensure_dataset(cfg.data)
-    train_set = build_dataset(cfg.data, mode="train")
+    two_view = two_view_settings(cfg)  # the pose prior's estimates, where a stage uses it
+    train_set = build_dataset(cfg.data, mode="train", two_view=two_view)
     val_set = None
     if cfg.train.val_every_epochs:
         try:
             split_path(cfg.data.splits_dir, cfg.data.split, "val")
-            val_set = build_dataset(cfg.data, mode="val", load_depth=True)
+            val_set = build_dataset(cfg.data, mode="val", load_depth=True, two_view=two_view)
         except SplitError:
             val_set = None
     trainer = Trainer(cfg, train_set, val_set)

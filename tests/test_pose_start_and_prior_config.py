@@ -1,4 +1,4 @@
-"""model.initial_speed: the pose net starts moving straight ahead at that speed."""
+"""model.initial_speed (the pose net starts moving straight ahead) and the pose prior's config."""
 
 import pytest
 import torch
@@ -36,3 +36,17 @@ def test_the_config_key_reaches_the_pose_net_and_is_checked():
         load_config([TINY_CONFIG], ["schedule.warmup.prior=-0.5"])
     with pytest.raises(ConfigError, match="loss.two_view.ratio"):
         load_config([TINY_CONFIG], ["loss.two_view.ratio=1.5"])
+
+
+def test_the_pose_prior_settings_come_from_the_config():
+    from monopp.data.loader import two_view_settings
+
+    assert two_view_settings(load_config([TINY_CONFIG], [])) is None  # no stage uses it
+    cfg = load_config(
+        [TINY_CONFIG], ["schedule.homography.prior=0.5", "loss.two_view.features=1500"]
+    )
+    settings = two_view_settings(cfg)
+    assert settings.features == 1500 and settings.ratio == 0.75 and settings.ransac_px == 0.5
+    # the Cityscapes reader does not compute the estimates: refused at load, by name
+    with pytest.raises(ConfigError, match="data.dataset"):
+        load_config([TINY_CONFIG], ["schedule.warmup.prior=1", "data.dataset=cityscapes"])

@@ -25,6 +25,8 @@ model:
   initial_depth: 10.0
   pose_translation_scale: 1.0
   pose_rotation_scale: 0.1   # radians per unit: a real turn (2.5 deg a frame) is 0.44 units
+  initial_speed: 1.0         # m/frame straight ahead at the start: L_homo is flat in the
+                             # length below ~half the true one, so a pose net at zero stays
   road_normal: learned       # the camera files give no pitch / roll: learn a correction
 
 loss:
@@ -37,15 +39,18 @@ optim:
   learning_rate: 3.0e-4
 
 schedule:                    # 5 / 15 / 5 proportions; L_homo from the first step
-  warmup:
-    epochs: 4
-    homo: 10.0
+  warmup:                    # prior: the pose net's rotation and direction against each
+    epochs: 4                # pair's two-view estimate (ORB + essential matrix; never the
+    homo: 10.0               # length, which stays L_homo's): without it the from-scratch
+    prior: 10.0              # pose net misses the turn of KITTI_sequence_2 (README "Real video")
   homography:
     epochs: 16
     homo: 10.0
+    prior: 10.0
   distill:
     epochs: 4
     homo: 10.0
+    prior: 10.0
 
 train:
   run_dir: runs/clip

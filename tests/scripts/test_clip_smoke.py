@@ -81,10 +81,11 @@ def test_the_folder_dataset_gives_the_two_view_prior_of_each_source(clip):
     split.mkdir(parents=True)
     (split / "train_files.txt").write_text("frames 3\n")
     args = [f"data.data_path={clip / 'data'}", f"data.splits_dir={clip / 'prior'}"]
-    plain = load_config([str(ROOT / "configs/clip_cpu.yaml")], args)
+    off = [f"schedule.{stage}.prior=0" for stage in ("warmup", "homography", "distill")]
+    plain = load_config([str(ROOT / "configs/clip_cpu.yaml")], [*args, *off])
     assert two_view_settings(plain) is None  # no stage uses it: nothing is estimated
     assert build_dataset(plain.data, mode="train")[0].pose_prior is None
-    cfg = load_config([str(ROOT / "configs/clip_cpu.yaml")], [*args, "schedule.warmup.prior=1"])
+    cfg = load_config([str(ROOT / "configs/clip_cpu.yaml")], args)  # the committed config
     sample = build_dataset(cfg.data, mode="train", two_view=two_view_settings(cfg))[0]
     poses = np.loadtxt(CLIP / "poses.txt").reshape(-1, 3, 4)
     world = {k: np.vstack([poses[k], [0, 0, 0, 1]]) for k in (2, 3, 4)}
@@ -107,6 +108,8 @@ def test_split_train_check_and_pose_evaluation(clip):
         f"data.data_path={data}", f"data.splits_dir={splits}", "--run-dir", str(run_dir),
         "schedule.warmup.epochs=1", "schedule.homography.epochs=1", "schedule.distill.epochs=1",
         "data.num_workers=0", "data.height=64", "data.width=128")  # fmt: skip
+    logged = [json.loads(line) for line in (run_dir / "train_log.jsonl").read_text().splitlines()]
+    assert all(entry["prior"] > 0 for entry in logged)  # the pose prior trains in every stage
     road = json.loads((run_dir / "road_normal.json").read_text())
     assert set(road) >= {"epoch", "pitch_deg", "roll_deg"} and road["epoch"] == 2
     selection = json.loads((run_dir / "selection.json").read_text())

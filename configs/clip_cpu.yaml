@@ -37,6 +37,8 @@ loss:
 optim:
   batch_size: 4
   learning_rate: 3.0e-4
+  lr_milestones: [20]        # x0.1 for the distillation stage: at the full rate its rebuilt
+                             # optimiser undid stage 2 on KITTI_sequence_2 (L_homo 0.04 -> 0.13)
 
 schedule:                    # 5 / 15 / 5 proportions; L_homo from the first step
   warmup:                    # prior: the pose net's rotation and direction against each

@@ -60,7 +60,7 @@ def test_missing_estimates_are_skipped_and_an_empty_batch_is_zero():
     only_second = pose_prior_loss({1: predicted}, {1: second})
     e_rot, _, _ = pose_prior_errors(predicted[1:], prior[1:])
     only_second, both = float(only_second.detach()), float(both.detach())
-    assert only_second == approx(float(e_rot) - 1e-4)  # Charbonnier: e - eps
+    assert only_second == approx(float(e_rot.detach()) - 1e-4)  # Charbonnier: e - eps
     assert both > only_second  # the first pair (0.03 rad off) counted in `both`
     none = torch.full_like(prior, float("nan"))
     empty = pose_prior_loss({1: predicted, -1: predicted}, {1: none, -1: none})

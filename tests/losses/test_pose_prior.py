@@ -64,7 +64,7 @@ def test_missing_estimates_are_skipped_and_an_empty_batch_is_zero():
     assert both > only_second  # the first pair (0.03 rad off) counted in `both`
     none = torch.full_like(prior, float("nan"))
     empty = pose_prior_loss({1: predicted, -1: predicted}, {1: none, -1: none})
-    assert float(empty) == 0.0
+    assert float(empty.detach()) == 0.0
     (grad,) = torch.autograd.grad(empty, predicted)
     assert torch.isfinite(grad).all() and not grad.any()
 

@@ -341,11 +341,6 @@ class FolderDataset(Dataset):
         intrinsics = Intrinsics(torch.as_tensor(K, dtype=torch.float64)[None], ref_h, ref_w)
         return intrinsics.scaled(height, width).to(dtype=torch.float32)
 
-    def _pose_prior(self, key: str, frames, K) -> dict | None:
-        if self.two_view is None:
-            return None
-        return self.two_view(key, frames, K.detach().cpu().numpy())
-
     def __getitem__(self, index: int) -> Sample:
         item = self.items[index]
         frames = self._load(item, (0, *self.source_frames))
@@ -366,7 +361,7 @@ class FolderDataset(Dataset):
             roll,
             aug,
             name=item.line.text,
-            pose_prior=self._pose_prior(item.line.text, frames, intrinsics.K[0]),
+            pose_prior=self.two_view and self.two_view(item.line.text, frames, intrinsics.K[0]),
         )
 
 

@@ -361,11 +361,6 @@ class KittiRawDataset(Dataset):
             raise DataError(f"frame {frame} (offset {offset:+d}) does not exist: needed by {where}")
         return load_rgb(self.image_path(item, frame), where)
 
-    def _pose_prior(self, key: str, frames, K) -> dict | None:
-        if self.two_view is None:
-            return None
-        return self.two_view(key, frames, K.detach().cpu().numpy())
-
     def __getitem__(self, index: int) -> Sample:
         item = self.items[index]
         offsets = (0, *self.source_frames)
@@ -415,5 +410,5 @@ class KittiRawDataset(Dataset):
             depth_gt=depth,
             poses_gt=poses_gt,
             dynamic_mask=dynamic,
-            pose_prior=self._pose_prior(item.line.text, frames, K.K[0]),
+            pose_prior=self.two_view and self.two_view(item.line.text, frames, K.K[0]),
         )

@@ -128,10 +128,12 @@ class TwoViewPoses:
         self.settings = settings
         self._cache: dict[tuple[str, int], np.ndarray] = {}
 
-    def __call__(
-        self, key: str, frames: Mapping[int, object], K: np.ndarray
-    ) -> dict[int, np.ndarray]:
-        """{offset: 4x4 T_src_tgt} of the sources of ``frames`` (NaN-filled where none)."""
+    def __call__(self, key: str, frames: Mapping[int, object], K) -> dict[int, np.ndarray]:
+        """{offset: 4x4 T_src_tgt} of the sources of ``frames`` (NaN-filled where none).
+
+        ``K``: the frames' 3x3 intrinsics (array or CPU tensor).
+        """
+        K = np.asarray(K, dtype=np.float64)
         out = {}
         for offset, image in frames.items():
             if offset == 0:

@@ -47,6 +47,13 @@ def test_the_pose_prior_settings_come_from_the_config():
     )
     settings = two_view_settings(cfg)
     assert settings.features == 1500 and settings.ratio == 0.75 and settings.ransac_px == 0.5
+    assert settings.detector == "orb"
+    sift = two_view_settings(
+        load_config([TINY_CONFIG], ["schedule.warmup.prior=1", "loss.two_view.detector=sift"])
+    )
+    assert sift.detector == "sift"
+    with pytest.raises(ConfigError, match="loss.two_view.detector"):
+        load_config([TINY_CONFIG], ["loss.two_view.detector=surf"])
     # the Cityscapes reader does not compute the estimates: refused at load, by name
     with pytest.raises(ConfigError, match="data.dataset"):
         load_config([TINY_CONFIG], ["schedule.warmup.prior=1", "data.dataset=cityscapes"])

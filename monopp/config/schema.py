@@ -197,10 +197,12 @@ class FlatMaskConfig:
 class TwoViewConfig:
     """The two-view pose estimate behind ``schedule.<stage>.prior``.
 
-    :mod:`monopp.geometry.two_view`: ORB matches, essential matrix, rotation and direction.
+    :mod:`monopp.geometry.two_view`: feature matches, essential matrix, rotation and direction.
 
     Attributes:
-        features: ORB features detected per native frame (>= 100).
+        detector: "orb" or "sift" (about 6x slower to detect, 3x more accurate in the
+            direction of travel on KITTI: :class:`monopp.geometry.two_view.TwoViewSettings`).
+        features: Features detected per native frame (>= 100).
         ratio: Lowe's ratio test of the matches, in (0, 1].
         min_inliers: Fewest RANSAC inliers of an accepted estimate (>= 8).
         min_parallax_px: Smallest median displacement of the inliers in native pixels (>= 0):
@@ -208,6 +210,7 @@ class TwoViewConfig:
         ransac_px: RANSAC threshold of the epipolar error in native pixels (> 0).
     """
 
+    detector: Literal["orb", "sift"] = "orb"
     features: int = 3000
     ratio: float = 0.75
     min_inliers: int = 50

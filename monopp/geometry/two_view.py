@@ -1,7 +1,7 @@
 """Two-view relative pose from matched features: the rotation and the direction of travel.
 
-A classical estimate that needs no training: ORB features in the two native-size frames,
-brute-force Hamming matches kept by Lowe's ratio test, the essential matrix by RANSAC
+A classical estimate that needs no training: ORB or SIFT features in the two native-size
+frames, brute-force matches (Hamming for ORB, L2 for SIFT) kept by Lowe's ratio test, the essential matrix by RANSAC
 (``cv2.findEssentialMat``) and its decomposition (``cv2.recoverPose``). It gives the rotation
 and the translation's direction, not its length: the essential matrix is scale-free, so the
 metric length still comes from the road homography and the camera height (L_homo).
@@ -31,7 +31,11 @@ class TwoViewSettings:
     """Parameters of :func:`relative_pose`.
 
     Attributes:
-        features: ORB features detected per frame.
+        detector: "orb" (fast: 0.06 s a 1241x376 frame) or "sift" (0.35-0.4 s a frame; on
+            KITTI_sequence_2's 50 pairs its direction of travel is within 0.58 deg of the GT's
+            at the median against ORB's 1.88, its rotation within 0.05 deg against 0.09, and
+            it has no sideways bias: ORB's direction sits 0.8 deg to the left on average).
+        features: Features detected per frame (the strongest ones).
         ratio: Lowe's ratio test: a match is kept when its Hamming distance is below this
             fraction of the second-best candidate's.
         min_inliers: Fewest RANSAC inliers of an accepted estimate.
@@ -40,6 +44,7 @@ class TwoViewSettings:
         ransac_px: RANSAC threshold of the epipolar error, in native pixels.
     """
 
+    detector: str = "orb"
     features: int = 3000
     ratio: float = 0.75
     min_inliers: int = 50
@@ -79,12 +84,17 @@ def relative_pose(
     if a.shape != b.shape:
         raise ValueError(f"two-view pose: frames of sizes {a.shape} and {b.shape}")
     K = np.asarray(K, dtype=np.float64)
-    orb = cv2.ORB_create(settings.features)
-    ka, da = orb.detectAndCompute(a, None)
-    kb, db = orb.detectAndCompute(b, None)
-    if da is None or db is None or len(ka) < settings.min_inliers:
+    if settings.detector == "orb":
+        detector, norm = cv2.ORB_create(settings.features), cv2.NORM_HAMMING
+    elif settings.detector == "sift":
+        detector, norm = cv2.SIFT_create(settings.features), cv2.NORM_L2
+    else:
+        raise ValueError(f"two-view pose: detector {settings.detector!r}, expected 'orb' or 'sift'")
+    ka, da = detector.detectAndCompute(a, None)
+    kb, db = detector.detectAndCompute(b, None)
+    if da is None or db is None or len(ka) < settings.min_inliers or len(kb) < 2:
         return None
-    pairs = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(da, db, k=2)
+    pairs = cv2.BFMatcher(norm).knnMatch(da, db, k=2)
     matches = [
         p[0] for p in pairs if len(p) == 2 and p[0].distance < settings.ratio * p[1].distance
     ]

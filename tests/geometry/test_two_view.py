@@ -1,4 +1,4 @@
-"""The two-view pose estimate (ORB + essential matrix) against exact and real ground truth."""
+"""The two-view pose estimate (ORB or SIFT + essential matrix) against exact and real ground truth."""
 
 from __future__ import annotations
 
@@ -61,6 +61,46 @@ def test_real_kitti_turn_within_a_few_tenths_of_a_degree():
     assert np.median(dirs) < 4.0 and max(dirs) < 8.0
 
 
+SIFT = TwoViewSettings(detector="sift", ratio=0.7, ransac_px=0.3)  # configs/clip_cpu.yaml's
+
+
+def test_sift_on_rendered_scenes():
+    rot, dirs = [], []
+    for seed in range(6):
+        s = make_scene(width=640, height=192, num_frames=3, seed=seed, moving_objects=0)
+        images = (np.clip(s.images, 0, 1) * 255).astype(np.uint8)
+        T = relative_pose(images[1], images[2], s.K, SIFT)
+        assert T is not None, seed
+        r, d = errors_deg(T, s.relative_pose(2, 1))
+        rot.append(r)
+        dirs.append(d)
+    # measured: rotation error 0.03-0.12 deg, direction error 0.3-2.3 deg
+    assert np.median(rot) < 0.15 and max(rot) < 0.3
+    assert np.median(dirs) < 1.5 and max(dirs) < 5.0
+
+
+def test_sift_is_more_accurate_than_orb_on_the_real_turn():
+    root = require_shared(SEQ2) / SEQ2
+    poses = np.loadtxt(root / "poses.txt").reshape(-1, 3, 4)
+    files = sorted((root / "image_l").glob("*.png"))
+    errors = {"orb": [], "sift": []}
+    for i in range(24, 30):
+        a, b = (np.asarray(Image.open(files[k]).convert("RGB")) for k in (i, i + 1))
+        world_a, world_b = np.eye(4), np.eye(4)
+        world_a[:3], world_b[:3] = poses[i], poses[i + 1]
+        G = np.linalg.inv(world_b) @ world_a
+        for name, settings in (("orb", TwoViewSettings()), ("sift", SIFT)):
+            errors[name].append(errors_deg(relative_pose(a, b, K_SEQ2, settings), G))
+    rot, dirs = np.array(errors["sift"]).T
+    # measured on frames 24-29: SIFT rotation 0.03-0.07 deg, direction 0.3-1.3 deg (ORB:
+    # 0.04-0.13 and 0.4-3.1); over the clip's 50 forward pairs SIFT's direction is within
+    # 0.58 deg of the GT's at the median (ORB 1.88), 4.3 at most (ORB 9.5)
+    assert np.median(rot) < 0.1 and max(rot) < 0.15
+    assert np.median(dirs) < 1.0 and max(dirs) < 2.0
+    orb_rot, orb_dirs = np.array(errors["orb"]).T
+    assert np.median(dirs) < np.median(orb_dirs) and np.median(rot) < np.median(orb_rot)
+
+
 def test_a_standstill_has_no_direction():
     s = make_scene(width=640, height=192, num_frames=3, seed=1, moving_objects=0)
     image = (np.clip(s.images[1], 0, 1) * 255).astype(np.uint8)
@@ -75,6 +115,8 @@ def test_bad_input_is_named():
         relative_pose(a, np.zeros((64, 96), np.uint8), np.eye(3))
     with pytest.raises(ValueError, match="8-bit"):
         relative_pose(a.astype(np.float32), a.astype(np.float32), np.eye(3))
+    with pytest.raises(ValueError, match="detector 'surf'"):
+        relative_pose(a, a, np.eye(3), TwoViewSettings(detector="surf"))
 
 
 def test_the_cache_computes_each_pair_once():

@@ -1,10 +1,11 @@
 """Two-view relative pose from matched features: the rotation and the direction of travel.
 
 A classical estimate that needs no training: ORB or SIFT features in the two native-size
-frames, brute-force matches (Hamming for ORB, L2 for SIFT) kept by Lowe's ratio test, the essential matrix by RANSAC
-(``cv2.findEssentialMat``) and its decomposition (``cv2.recoverPose``). It gives the rotation
-and the translation's direction, not its length: the essential matrix is scale-free, so the
-metric length still comes from the road homography and the camera height (L_homo).
+frames, brute-force matches (Hamming for ORB, L2 for SIFT) kept by Lowe's ratio test, the
+essential matrix by RANSAC (``cv2.findEssentialMat``) and its decomposition
+(``cv2.recoverPose``). It gives the rotation and the translation's direction, not its length:
+the essential matrix is scale-free, so the metric length still comes from the road homography
+and the camera height (L_homo).
 
 Why monopp has it: a pose network trained from scratch on a short turning clip does not find
 the turn (README "Real video": on KITTI_sequence_2 it under-finds the rotation 4-5x and runs

@@ -1,4 +1,4 @@
-"""The two-view pose estimate (ORB or SIFT + essential matrix) against exact and real ground truth."""
+"""The two-view pose estimate (ORB or SIFT, essential matrix) against exact and real GT."""
 
 from __future__ import annotations
 

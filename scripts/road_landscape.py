@@ -2,6 +2,7 @@
 
     python scripts/road_landscape.py --data-path DATA --splits-dir SPLITS --poses POSES.txt \
         [--height 64 --width 192] [--every 4] [--normal PITCH,ROLL ...]
+        [--trapezoid Y0,XL0,XR0,Y1,XL1,XR1 ...]
 
 DATA / SPLITS as for ``configs/clip_cpu.yaml`` (the ``folder`` dataset, split ``clip``);
 POSES holds the clip's camera-to-world 3x4 matrices (KITTI odometry format), one line per
@@ -12,7 +13,10 @@ student's L_homo reads) it prints L_homo, averaged over every ``--every``-th tra
 - over the rotation (fraction of the GT rotation) with the GT and with a zero translation,
 - along the joint path (the same fraction of both) and without any rotation,
 - over the camera pitch and roll at the GT pose;
-- over the translation length at each ``--normal PITCH,ROLL`` (degrees);
+- over the translation length at each ``--normal PITCH,ROLL`` (degrees), and where its minimum
+  lies (a*, a parabola through the three grid points around the lowest; the pose a trained
+  model reaches is then a* x the GT, its depth ratio GT/pred 1 / a*), once per ``--trapezoid``
+  (the M_flat region, normalised image coordinates as ``loss.flat.trapezoid``) when given;
 - the rotation alone over the whole image (what L_mono sees of it, for any depth).
 
 A minimum away from 1.0, or a path that is flat or rises from the zero pose, is where a pose
@@ -51,6 +55,26 @@ def _normal(text: str) -> tuple[float, float]:
     return pitch, roll
 
 
+def _trapezoid(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 6 or not all(0.0 <= v <= 1.0 for v in values):
+        raise argparse.ArgumentTypeError(
+            f"--trapezoid wants 6 comma-separated numbers in [0, 1], got {text!r}"
+        )
+    return values
+
+
+def fitted_minimum(xs, ys) -> float:
+    """x of the parabola through the lowest grid point and its two neighbours."""
+    i = int(np.argmin(ys))
+    j = min(max(i, 1), len(xs) - 2)
+    c = np.polyfit(xs[j - 1 : j + 2], ys[j - 1 : j + 2], 2)
+    return float(-c[1] / (2 * c[0])) if c[0] > 0 else float(xs[i])
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data-path", required=True)
@@ -67,6 +91,15 @@ def main(argv: list[str] | None = None) -> int:
         default=[],
         metavar="PITCH,ROLL",
         help="also the length at this road normal (degrees; repeatable)",
+    )
+    parser.add_argument(
+        "--trapezoid",
+        dest="trapezoids",
+        type=_trapezoid,
+        action="append",
+        default=[],
+        metavar="Y0,XL0,XR0,Y1,XL1,XR1",
+        help="the --normal lengths also with this M_flat trapezoid (repeatable)",
     )
     args = parser.parse_args(argv)
 
@@ -131,9 +164,21 @@ def main(argv: list[str] | None = None) -> int:
     show("length (GT rotation, pitch +1 deg)", lengths, lambda a: loss(1, a, pitch=1))
     # where the length's minimum goes when the road normal is off (a learned normal drifts)
     wide = (0.6, 0.7, 0.77, 0.85, 0.9, 1.0, 1.1)
+    fine = np.arange(0.8, 1.3001, 0.025)
+    trapezoids = [tuple(cfg.loss.flat.trapezoid)] + args.trapezoids
     for pitch, roll in args.normals:
         name = f"length (GT rotation, pitch {pitch:+g} roll {roll:+g} deg)"
         show(name, wide, lambda a, p=pitch, r=roll: loss(1, a, pitch=p, roll=r))
+        for trapezoid in trapezoids:
+            region = trapezoid_mask(args.height, args.width, trapezoid)
+            region = region.expand(len(frames), -1, -1, -1)
+            ys = [loss(1, a, pitch=pitch, roll=roll, mask=region) for a in fine]
+            best = fitted_minimum(fine, ys)
+            print(
+                f"  minimum at pitch {pitch:+g} roll {roll:+g}, trapezoid "
+                + ",".join(f"{v:g}" for v in trapezoid)
+                + f": a* = {best:.3f} (depth ratio GT/pred {1 / best:.3f}), L_homo {min(ys):.4f}"
+            )
     # with zero translation the homography is the rotation's alone, for any depth
     image = torch.ones_like(flat)
     fractions = (0, 0.25, 0.5, 0.75, 1.0, 1.25)

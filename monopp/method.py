@@ -199,6 +199,10 @@ class MonoPP(nn.Module):
         roll = torch.atan2(n[:, 0], n[:, 1])
         if self.road_angles is not None:
             sign = 1.0 - 2.0 * batch.flipped.to(n.device, n.dtype)
+            # what the correction is added to: the data's (unmirrored) pitch and roll, mean
+            # of this batch (a camera file's own, which may differ from the config's)
+            # (kept as a tensor: no device sync in the step)
+            self._base_angles = torch.stack([pitch.mean(), (sign * roll).mean()]).detach()
             return road_normal(pitch + self.road_angles[0], roll + sign * self.road_angles[1])
         if self.road_pitch is not None and not torch.isnan(self.road_pitch).item():
             return road_normal(self.road_pitch.to(n.dtype).expand_as(pitch), roll)
@@ -302,6 +306,18 @@ class MonoPP(nn.Module):
             self.road_pitch.copy_(pitch)
         else:
             self.road_pitch.add_(rate * (pitch - self.road_pitch))
+
+    def road_base_deg(self) -> tuple[float, float] | None:
+        """(pitch, roll) in degrees the learned correction was last added to.
+
+        model.road_normal learned: the data's road normal of the last batch, unmirrored;
+        None before one.
+        """
+        base = getattr(self, "_base_angles", None)
+        if base is None:
+            return None
+        pitch, roll = torch.rad2deg(base.float()).tolist()
+        return pitch, roll
 
     def road_correction_deg(self) -> tuple[float, float] | None:
         """The learned (pitch, roll) correction in degrees (None: not model.road_normal learned)."""

@@ -597,9 +597,10 @@ class Trainer:
     def _road_normal_record(self, epoch: int) -> dict[str, Any] | None:
         """The learned road normal (model.road_normal learned), for the log and the run folder.
 
-        ``pitch_deg`` / ``roll_deg`` apply the learned correction to the configured camera
-        (data.camera_pitch_deg / camera_roll_deg: the pitch and roll of every camera file
-        without its own); ``correction_deg`` is the correction itself.
+        ``pitch_deg`` / ``roll_deg`` apply the learned correction to the camera the data gave
+        (``base_deg``: the pitch and roll of the last training batch's camera files, or
+        data.camera_pitch_deg / camera_roll_deg for those without their own);
+        ``correction_deg`` is the correction itself.
         """
         d = self.cfg.data
         plane = self.model.road_plane_deg()
@@ -613,11 +614,13 @@ class Trainer:
         correction = self.model.road_correction_deg()
         if correction is None:
             return None
+        base = self.model.road_base_deg() or (d.camera_pitch_deg, d.camera_roll_deg)
         return {
             "epoch": epoch,
-            "pitch_deg": d.camera_pitch_deg + correction[0],
-            "roll_deg": d.camera_roll_deg + correction[1],
+            "pitch_deg": base[0] + correction[0],
+            "roll_deg": base[1] + correction[1],
             "correction_deg": {"pitch": correction[0], "roll": correction[1]},
+            "base_deg": {"pitch": base[0], "roll": base[1]},
         }
 
     # ------------------------------------------------------------------ model selection

@@ -1,5 +1,6 @@
 """model.road_normal learned: L_homo alone recovers a camera's unknown pitch and roll."""
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -64,6 +65,20 @@ def test_the_learned_correction_is_added_to_pitch_and_roll_and_mirrors_with_a_fl
     assert model.road_angles is not None and any(
         p is model.road_angles for p in model.student_parameters()
     )
+
+
+def test_the_base_the_correction_is_added_to_is_the_data_s_own_camera(scene):
+    # a camera file with its own pitch / roll (here 0.5 / -0.3 deg): the run folder's
+    # road_normal.json reports base + correction, the base unmirrored
+    model = _model()
+    assert model.road_base_deg() is None  # before any batch
+    own = road_normal(torch.tensor([0.5]).deg2rad(), torch.tensor([-0.3]).deg2rad())[0]
+    for flipped in (False, True):
+        batch = _batch(scene, flipped=flipped)
+        mirror = torch.tensor([-1.0, 1.0, 1.0]) if flipped else torch.ones(3)
+        batch = dataclasses.replace(batch, normal=(own * mirror)[None])
+        model.road_normal_of(batch)
+        assert model.road_base_deg() == pytest.approx((0.5, -0.3), abs=1e-4)
 
 
 def _scaled(T, s):

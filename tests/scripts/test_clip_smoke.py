@@ -112,6 +112,9 @@ def test_split_train_check_and_pose_evaluation(clip):
     assert all(entry["prior"] > 0 for entry in logged)  # the pose prior trains in every stage
     road = json.loads((run_dir / "road_normal.json").read_text())
     assert set(road) >= {"epoch", "pitch_deg", "roll_deg"} and road["epoch"] == 2
+    # the camera file has no pitch / roll: the correction is added to a level camera
+    assert road["base_deg"] == {"pitch": 0.0, "roll": 0.0}
+    assert road["pitch_deg"] == pytest.approx(road["correction_deg"]["pitch"])
     selection = json.loads((run_dir / "selection.json").read_text())
     assert selection["uses_ground_truth"] is False
     out = run("scripts/clip_check.py", "--checkpoint", str(run_dir / "checkpoints/last.pt"),

@@ -284,7 +284,9 @@ class MonoPP(nn.Module):
         at (0, -sin p, cos p), so p = atan2(-d_y, d_z). d is the sum over the batch of the
         source camera centres (:func:`monopp.geometry.source_camera_centre`), each signed by
         its offset so that all point forwards; scale-free, and it uses only the direction of
-        the pose, which L_mono learns without the road. A batch moving less than
+        the pose, which L_mono learns without the road. ``poses`` is the pose net's, or the
+        batch's two-view estimates (``Batch.pose_prior``, unit translations; rows without an
+        estimate are NaN and left out) where the data has them. A batch moving less than
         ``loss.min_translation`` a pair, or whose direction is more than 10 deg off the
         optical axis (a pose net still finding its bearings: with 20 deg, a KITTI clip's
         early poses set the pitch to +18.6 deg), is not used. The estimate is
@@ -293,9 +295,13 @@ class MonoPP(nn.Module):
         """
         total, count = None, 0
         for o, T in poses.items():
-            d = (source_camera_centre(T.detach().float()) * (1.0 if o > 0 else -1.0)).sum(0)
+            T = T.detach().float()
+            T = T[torch.isfinite(T).flatten(1).all(1)]  # two-view rows without an estimate
+            d = (source_camera_centre(T) * (1.0 if o > 0 else -1.0)).sum(0)
             total = d if total is None else total + d
             count += T.shape[0]
+        if count == 0:
+            return
         length = float(total.norm())
         if length / count < self.cfg.loss.min_translation:
             return
@@ -489,7 +495,9 @@ class MonoPP(nn.Module):
         road_poses = {o: p[1].float() for o, p in both.items()} if road_copy else poses
         if self.road_pitch is not None:  # model.road_normal "motion"
             if self.training and torch.is_grad_enabled():
-                self.update_road_pitch(poses)
+                # the two-view estimates' directions where the data has them (a measurement,
+                # there before the pose net has learnt anything), else the pose net's
+                self.update_road_pitch(poses if batch.pose_prior is None else batch.pose_prior)
             batch = dataclasses.replace(batch, normal=self.road_normal_of(batch))
             normal = batch.normal
         # Standstill pairs carry no parallax. |T| is metric only once L_homo acts on the pose;

@@ -3,6 +3,7 @@
 import dataclasses
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -65,6 +66,46 @@ def test_the_learned_correction_is_added_to_pitch_and_roll_and_mirrors_with_a_fl
     assert model.road_angles is not None and any(
         p is model.road_angles for p in model.student_parameters()
     )
+
+
+def test_the_pitch_from_the_two_view_directions_of_a_pitched_camera():
+    """model.road_normal motion with Batch.pose_prior: the measured directions, not the net's."""
+    from monopp.geometry.two_view import relative_pose
+
+    rows = {-1: [], 1: []}
+    for seed in (5, 6):
+        s = make_scene(width=640, height=192, num_frames=6, seed=seed, pitch_deg=PITCH,
+                       roll_deg=ROLL, moving_objects=0)  # fmt: skip
+        images = (np.clip(s.images, 0, 1) * 255).astype(np.uint8)
+        for t in range(1, 5):
+            for o in (-1, 1):
+                T = relative_pose(images[t], images[t + o], s.K)
+                rows[o].append(np.full((4, 4), np.nan) if T is None else T)
+    rows[1][0] = np.full((4, 4), np.nan)  # a pair without an estimate is left out
+    prior = {o: torch.as_tensor(np.stack(v)).float() for o, v in rows.items()}
+    cfg = load_config([TINY], ["model.num_scales=1", "model.road_normal=motion"])
+    model = MonoPP(cfg)
+    model.update_road_pitch(prior)
+    # measured: 1.95 deg from 15 ORB estimates at 640x192 (each within about 1 deg)
+    assert model.road_pitch_deg() == pytest.approx(PITCH, abs=0.3)
+    # no estimate at all: nothing changes
+    before = model.road_pitch_deg()
+    model.update_road_pitch({o: torch.full((2, 4, 4), float("nan")) for o in (-1, 1)})
+    assert model.road_pitch_deg() == before
+
+
+def test_motion_reads_the_two_view_estimates_where_the_data_has_them(tmp_path):
+    from monopp.data.loader import two_view_settings
+
+    assert two_view_settings(load_config([TINY], [])) is None
+    motion = load_config([TINY], ["model.road_normal=motion", "data.dataset=kitti"])
+    assert two_view_settings(motion) is not None
+    folder = load_config([TINY], ["model.road_normal=motion", "data.dataset=folder"])
+    assert two_view_settings(folder) is not None
+    # Cityscapes has no estimates: "motion" falls back to the pose net's directions there
+    city = ["model.road_normal=motion", "data.dataset=cityscapes", f"data.data_path={tmp_path}"]
+    city = load_config([TINY], city)
+    assert two_view_settings(city) is None
 
 
 def test_the_base_the_correction_is_added_to_is_the_data_s_own_camera(scene):

@@ -132,8 +132,10 @@ class ModelConfig:
             unit; Monodepth2: 0.01). A turn of 2.5 deg a frame needs 4.4 units at 0.01.
         road_normal: "given": the road normal comes from the data's pitch and roll.
             "learned": a (pitch, roll) correction of it is trained with the networks (L_homo
-            fixes it). "motion": the pitch is the one that puts the pose net's direction of
-            travel in the road plane (a running estimate; the roll stays the data's). "depth":
+            fixes it). "motion": the pitch is the one that puts the direction of travel in
+            the road plane (a running estimate; the roll stays the data's): the two-view
+            estimates' directions (``loss.two_view``; KITTI-layout and folder data), else the
+            pose net's. "depth":
             pitch and roll from the plane the student's predicted depth puts under the
             trapezoid prior (RANSAC, scale-free, so independent of the pose's length; a
             running estimate once the fitted plane is within 10 deg of the data's normal).

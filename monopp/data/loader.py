@@ -51,8 +51,15 @@ def dataset_kind(cfg: DataConfig) -> str:
 
 
 def two_view_settings(cfg: Config) -> TwoViewSettings | None:
-    """The two-view estimate's settings when some stage trains with the pose prior, else None."""
-    if not any(stage.prior > 0 for _, stage in cfg.schedule.stages):
+    """The two-view estimate's settings when something reads it, else None.
+
+    Read by the pose prior (a stage with ``prior`` > 0) and by ``model.road_normal`` "motion"
+    (the camera pitch from the estimates' directions of travel; KITTI-layout and folder data
+    only: without them "motion" falls back to the pose net's directions).
+    """
+    prior = any(stage.prior > 0 for _, stage in cfg.schedule.stages)
+    motion = cfg.model.road_normal == "motion" and dataset_kind(cfg.data) in ("kitti", "folder")
+    if not (prior or motion):
         return None
     return TwoViewSettings(**dataclasses.asdict(cfg.loss.two_view))
 

@@ -175,8 +175,12 @@ class MonoPP(nn.Module):
         # running estimate in radians, NaN until the first moving batch; see update_road_pitch)
         if m.road_normal == "motion":
             self.register_buffer("road_pitch", torch.full((1,), float("nan")))
+            # the roll is not in the direction of travel: L_homo learns its correction (roll
+            # does not trade off with the translation's length as the pitch does)
+            self.road_roll = nn.Parameter(torch.zeros(1))
         else:
             self.road_pitch = None
+            self.road_roll = None
         # model.road_normal "depth": the road normal of the plane in the student's depth (a
         # running estimate in the unmirrored camera frame, NaN until the first accepted fit)
         if m.road_normal == "depth":
@@ -204,8 +208,12 @@ class MonoPP(nn.Module):
             # (kept as a tensor: no device sync in the step)
             self._base_angles = torch.stack([pitch.mean(), (sign * roll).mean()]).detach()
             return road_normal(pitch + self.road_angles[0], roll + sign * self.road_angles[1])
-        if self.road_pitch is not None and not torch.isnan(self.road_pitch).item():
-            return road_normal(self.road_pitch.to(n.dtype).expand_as(pitch), roll)
+        if self.road_pitch is not None:
+            sign = 1.0 - 2.0 * batch.flipped.to(n.device, n.dtype)
+            self._base_angles = torch.stack([pitch.mean(), (sign * roll).mean()]).detach()
+            if not torch.isnan(self.road_pitch).item():  # else the data's until the first
+                pitch = self.road_pitch.to(n.dtype).expand_as(pitch)
+            return road_normal(pitch, roll + sign * self.road_roll.to(n.dtype))
         if self._plane_normal_ready():
             est = self.road_plane_normal.to(n.dtype).expand_as(n).clone()
             mirrored = batch.flipped.to(n.device)
@@ -316,8 +324,8 @@ class MonoPP(nn.Module):
     def road_base_deg(self) -> tuple[float, float] | None:
         """(pitch, roll) in degrees the learned correction was last added to.
 
-        model.road_normal learned: the data's road normal of the last batch, unmirrored;
-        None before one.
+        model.road_normal learned or motion: the data's road normal of the last batch,
+        unmirrored; None before one.
         """
         base = getattr(self, "_base_angles", None)
         if base is None:
@@ -331,6 +339,12 @@ class MonoPP(nn.Module):
             return None
         pitch, roll = torch.rad2deg(self.road_angles.detach().float()).tolist()
         return pitch, roll
+
+    def road_roll_deg(self) -> float | None:
+        """The learned roll correction in degrees (model.road_normal motion), else None."""
+        if self.road_roll is None:
+            return None
+        return math.degrees(float(self.road_roll.detach()))
 
     def road_pitch_deg(self) -> float | None:
         """The pitch from the direction of travel in degrees (None: no estimate).
@@ -377,6 +391,7 @@ class MonoPP(nn.Module):
             *self.depth_decoder.parameters(),
             *self.pose_net.parameters(),
             *([self.road_angles] if self.road_angles is not None else []),
+            *([self.road_roll] if self.road_roll is not None else []),
         ]
 
     def teacher_parameters(self) -> list[nn.Parameter]:

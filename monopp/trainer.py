@@ -609,8 +609,11 @@ class Trainer:
                     "source": "road plane of the predicted depth"}  # fmt: skip
         motion = self.model.road_pitch_deg()
         if motion is not None:
-            return {"epoch": epoch, "pitch_deg": motion, "roll_deg": d.camera_roll_deg,
-                    "source": "direction of travel"}  # fmt: skip
+            base = self.model.road_base_deg() or (d.camera_pitch_deg, d.camera_roll_deg)
+            roll = self.model.road_roll_deg() or 0.0
+            return {"epoch": epoch, "pitch_deg": motion, "roll_deg": base[1] + roll,
+                    "correction_deg": {"roll": roll},
+                    "source": "direction of travel (pitch), L_homo (roll)"}  # fmt: skip
         correction = self.model.road_correction_deg()
         if correction is None:
             return None

@@ -1,6 +1,7 @@
 """model.road_normal learned: L_homo alone recovers a camera's unknown pitch and roll."""
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
@@ -128,14 +129,24 @@ def _scaled(T, s):
     return torch.cat([T[:, :, :3], column], dim=2)
 
 
-def _fit(scene, free_scale: bool, steps: int = 150):
-    """Minimise L_homo on the GT road over the angles (and the translation's length)."""
-    model = _model()
+def _fit(scene, free_scale: bool, steps: int = 150, motion_pitch: float | None = None):
+    """Minimise L_homo on the GT road over the angles (and the translation's length).
+
+    ``motion_pitch``: model.road_normal motion with this pitch estimate (degrees): only the
+    roll correction is trained.
+    """
+    if motion_pitch is None:
+        model = _model()
+        angles = model.road_angles
+    else:
+        model = MonoPP(load_config([TINY], ["model.num_scales=1", "model.road_normal=motion"]))
+        model.road_pitch.fill_(math.radians(motion_pitch))
+        angles = model.road_roll
     batch = _batch(scene)
     road = torch.as_tensor(scene.labels[1] == 1)[None, None]
     poses = {o: torch.as_tensor(scene.relative_pose(1 + o, 1)).float()[None] for o in (-1, 1)}
     log_scale = torch.zeros(1, requires_grad=True)
-    params = [model.road_angles, *([log_scale] if free_scale else [])]
+    params = [angles, *([log_scale] if free_scale else [])]
     optimiser = torch.optim.Adam(params, lr=2e-3)
     for _ in range(steps):
         optimiser.zero_grad()
@@ -150,7 +161,20 @@ def _fit(scene, free_scale: bool, steps: int = 150):
         loss = homography_loss(batch.target, warped, valid, [road], 0.85)
         loss.backward()
         optimiser.step()
+    if motion_pitch is not None:
+        return (model.road_pitch_deg(), model.road_roll_deg()), float(log_scale.detach().exp())
     return model.road_correction_deg(), float(log_scale.detach().exp())
+
+
+def test_motion_learns_the_roll_that_the_direction_of_travel_does_not_see(scene):
+    model = MonoPP(load_config([TINY], ["model.num_scales=1", "model.road_normal=motion"]))
+    assert any(p is model.road_roll for p in model.student_parameters())
+    assert "road_roll" in model.state_dict()
+    # the pitch from the direction of travel, the data's roll (level): L_homo on the road at
+    # the true pose moves the roll correction to the camera's 1 deg (measured: 1.09)
+    (pitch, roll), _ = _fit(scene, free_scale=False, motion_pitch=PITCH)
+    assert pitch == pytest.approx(PITCH)
+    assert roll == pytest.approx(ROLL, abs=0.3)
 
 
 def test_l_homo_recovers_pitch_and_roll_with_the_true_pose(scene):

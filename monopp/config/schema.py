@@ -133,9 +133,10 @@ class ModelConfig:
         road_normal: "given": the road normal comes from the data's pitch and roll.
             "learned": a (pitch, roll) correction of it is trained with the networks (L_homo
             fixes it). "motion": the pitch is the one that puts the direction of travel in
-            the road plane (a running estimate; the roll stays the data's): the two-view
-            estimates' directions (``loss.two_view``; KITTI-layout and folder data), else the
-            pose net's. "depth":
+            the road plane (a running estimate, scale-free): the two-view estimates'
+            directions (``loss.two_view``; KITTI-layout and folder data), else the pose
+            net's; the roll, which the direction of travel does not see, is a learned
+            correction of the data's (L_homo; roll does not trade off with the length). "depth":
             pitch and roll from the plane the student's predicted depth puts under the
             trapezoid prior (RANSAC, scale-free, so independent of the pose's length; a
             running estimate once the fitted plane is within 10 deg of the data's normal).

@@ -22,21 +22,34 @@ def errors_deg(T: np.ndarray, G: np.ndarray) -> tuple[float, float]:
     return float(rot), float(np.degrees(np.arccos(np.clip(T[:3, 3] @ g, -1, 1))))
 
 
-def test_rendered_scenes_give_the_rotation_and_direction():
+SIFT = TwoViewSettings(detector="sift", ratio=0.7, ransac_px=0.3)  # the accurate variant
+
+
+@pytest.mark.parametrize(
+    "settings, bounds",
+    [
+        # measured: rotation error 0.06-0.21 deg, direction error 0.4-3.6 deg
+        (TwoViewSettings(), (0.2, 0.5, 3.0, 8.0)),
+        # measured: rotation error 0.03-0.12 deg, direction error 0.3-2.3 deg
+        (SIFT, (0.15, 0.3, 1.5, 5.0)),
+    ],
+    ids=["orb", "sift"],
+)
+def test_rendered_scenes_give_the_rotation_and_direction(settings, bounds):
     rot, dirs = [], []
     for seed in range(6):
         s = make_scene(width=640, height=192, num_frames=3, seed=seed, moving_objects=0)
         images = (np.clip(s.images, 0, 1) * 255).astype(np.uint8)
-        T = relative_pose(images[1], images[2], s.K)  # target 1, source 2
+        T = relative_pose(images[1], images[2], s.K, settings)  # target 1, source 2
         assert T is not None, seed
         assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)
         assert np.linalg.norm(T[:3, 3]) == pytest.approx(1.0)
         r, d = errors_deg(T, s.relative_pose(2, 1))
         rot.append(r)
         dirs.append(d)
-    # measured: rotation error 0.06-0.21 deg, direction error 0.4-3.6 deg
-    assert np.median(rot) < 0.2 and max(rot) < 0.5
-    assert np.median(dirs) < 3.0 and max(dirs) < 8.0
+    rot_median, rot_max, dir_median, dir_max = bounds
+    assert np.median(rot) < rot_median and max(rot) < rot_max
+    assert np.median(dirs) < dir_median and max(dirs) < dir_max
 
 
 def test_real_kitti_turn_within_a_few_tenths_of_a_degree():
@@ -59,24 +72,6 @@ def test_real_kitti_turn_within_a_few_tenths_of_a_degree():
     # 0.22 at most, direction 1.8 deg median, 9.4 at most
     assert np.median(rot) < 0.2 and max(rot) < 0.4
     assert np.median(dirs) < 4.0 and max(dirs) < 8.0
-
-
-SIFT = TwoViewSettings(detector="sift", ratio=0.7, ransac_px=0.3)  # configs/clip_cpu.yaml's
-
-
-def test_sift_on_rendered_scenes():
-    rot, dirs = [], []
-    for seed in range(6):
-        s = make_scene(width=640, height=192, num_frames=3, seed=seed, moving_objects=0)
-        images = (np.clip(s.images, 0, 1) * 255).astype(np.uint8)
-        T = relative_pose(images[1], images[2], s.K, SIFT)
-        assert T is not None, seed
-        r, d = errors_deg(T, s.relative_pose(2, 1))
-        rot.append(r)
-        dirs.append(d)
-    # measured: rotation error 0.03-0.12 deg, direction error 0.3-2.3 deg
-    assert np.median(rot) < 0.15 and max(rot) < 0.3
-    assert np.median(dirs) < 1.5 and max(dirs) < 5.0
 
 
 def test_sift_is_more_accurate_than_orb_on_the_real_turn():

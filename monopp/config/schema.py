@@ -29,6 +29,9 @@ class SyntheticDataConfig:
         standstill_fraction: Fraction of frame steps standing still (|T| = 0).
         creep_fraction: Fraction of frame steps creeping slowly.
         seed: Generator seed (independent of ``train.seed``).
+        supersample: s x s colour rays per pixel, in [1, 4] (anti-aliasing; the depth stays
+            the pixel centre's). A render at the training size with one ray a pixel aliases
+            every edge and texture, which the photometric losses then fit.
     """
 
     sequences: int = 12
@@ -40,6 +43,7 @@ class SyntheticDataConfig:
     standstill_fraction: float = 0.05
     creep_fraction: float = 0.05
     seed: int = 0
+    supersample: int = 1
 
 
 @dataclass(frozen=True)

@@ -69,6 +69,7 @@ def _validate(cfg: Config, rejected: Iterable[str] = ()) -> list[ConfigProblem]:
     check(sy.moving_objects >= 0, "data.synthetic.moving_objects", "a non-negative count")
     for name in ("lead_car_fraction", "standstill_fraction", "creep_fraction"):
         in_range(f"data.synthetic.{name}", 0, 1)
+    check(1 <= sy.supersample <= 4, "data.synthetic.supersample", "1 to 4 rays a pixel side")
 
     check(m.pretrained in ("none", "imagenet") or m.pretrained.endswith(".pth"),
           "model.pretrained", "'none', 'imagenet' or a path ending in .pth",

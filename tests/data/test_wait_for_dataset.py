@@ -64,3 +64,34 @@ def test_a_dataset_with_other_settings_is_an_error_not_a_wait(tmp_path):
     other = tiny(tmp_path / "world", "data.synthetic.seed=3")
     with pytest.raises(ValueError, match=r"other settings \(seed\)"):
         wait_for_dataset(other, timeout_s=60)
+
+
+def test_supersampling_is_a_setting_of_the_world(tmp_path):
+    import numpy as np
+    from PIL import Image
+
+    plain = ensure_dataset(tiny(tmp_path / "plain"), quiet=True)
+    smooth = ensure_dataset(tiny(tmp_path / "smooth", "data.synthetic.supersample=3"), quiet=True)
+    W, H = tiny(tmp_path).width, tiny(tmp_path).height
+    fine = ensure_dataset(
+        tiny(tmp_path / "fine", f"data.width={3 * W}", f"data.height={3 * H}"), quiet=True
+    )
+    name = "2011_01_01/2011_01_01_drive_0000_sync"
+    frame = f"{name}/image_02/data/0000000002.png"
+    a, b, c = (
+        np.asarray(Image.open(root / frame)).astype(np.float64) for root in (plain, smooth, fine)
+    )
+    # the same world rendered 3x larger and box-filtered down is what anti-aliasing
+    # approaches: 3 x 3 rays a pixel come closer to it than one (measured: 6.3 against 8.8
+    # grey levels mean absolute difference)
+    box = c.reshape(H, 3, W, 3, 3).mean(axis=(1, 3))
+    assert np.abs(b - box).mean() < 0.85 * np.abs(a - box).mean()
+    depth = f"{name}/proj_depth/groundtruth/image_02/0000000002.png"
+    assert np.array_equal(
+        np.asarray(Image.open(plain / depth)), np.asarray(Image.open(smooth / depth))
+    )  # the depth is the pixel centre's either way
+    # a world of another supersampling is never reused in its place
+    with pytest.raises(ValueError, match=r"other settings \(supersample\)"):
+        ensure_dataset(tiny(tmp_path / "smooth"), quiet=True)
+    with pytest.raises(Exception, match="data.synthetic.supersample"):
+        tiny(tmp_path / "x", "data.synthetic.supersample=5")

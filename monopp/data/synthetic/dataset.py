@@ -64,6 +64,7 @@ def ensure_dataset(cfg, quiet: bool = False) -> Path:
         "--standstill-fraction", repr(sy.standstill_fraction),
         "--creep-fraction", repr(sy.creep_fraction),
         "--val-sequences", str(sy.val_sequences), "--test-sequences", str(sy.test_sequences),
+        "--supersample", str(sy.supersample),
     ]  # fmt: skip
     if overwrite:
         argv.append("--overwrite")
@@ -92,6 +93,7 @@ def _wanted_settings(cfg) -> dict:
         "creep_fraction": sy.creep_fraction,
         "val_sequences": sy.val_sequences,
         "test_sequences": sy.test_sequences,
+        "supersample": sy.supersample,
     }
 
 

@@ -201,16 +201,15 @@ class MonoPP(nn.Module):
         n = batch.normal
         pitch = torch.asin(n[:, 2].clamp(-1, 1))
         roll = torch.atan2(n[:, 0], n[:, 1])
-        if self.road_angles is not None:
+        if self.road_angles is not None or self.road_pitch is not None:
             sign = 1.0 - 2.0 * batch.flipped.to(n.device, n.dtype)
-            # what the correction is added to: the data's (unmirrored) pitch and roll, mean
-            # of this batch (a camera file's own, which may differ from the config's)
-            # (kept as a tensor: no device sync in the step)
+            # what a learned correction is added to: the data's (unmirrored) pitch and roll,
+            # mean of this batch (a camera file's own, which may differ from the config's;
+            # kept as a tensor: no device sync in the step)
             self._base_angles = torch.stack([pitch.mean(), (sign * roll).mean()]).detach()
+        if self.road_angles is not None:
             return road_normal(pitch + self.road_angles[0], roll + sign * self.road_angles[1])
         if self.road_pitch is not None:
-            sign = 1.0 - 2.0 * batch.flipped.to(n.device, n.dtype)
-            self._base_angles = torch.stack([pitch.mean(), (sign * roll).mean()]).detach()
             if not torch.isnan(self.road_pitch).item():  # else the data's until the first
                 pitch = self.road_pitch.to(n.dtype).expand_as(pitch)
             return road_normal(pitch, roll + sign * self.road_roll.to(n.dtype))

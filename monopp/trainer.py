@@ -613,6 +613,7 @@ class Trainer:
             roll = self.model.road_roll_deg() or 0.0
             return {"epoch": epoch, "pitch_deg": motion, "roll_deg": base[1] + roll,
                     "correction_deg": {"roll": roll},
+                    "base_deg": {"pitch": base[0], "roll": base[1]},
                     "source": "direction of travel (pitch), L_homo (roll)"}  # fmt: skip
         correction = self.model.road_correction_deg()
         if correction is None:

@@ -21,6 +21,12 @@
 #   (scripts/distill_branch.py, README "The teacher and the distillation, measured"): by the
 #   end of stage 2 the teacher's D_pp is worse than the student's depth on its own pixels
 #   here, and at weight 1 its shape overrules L_mono.
+# - epochs 1 / 4 / 1 and the distillation epoch at a tenth of the learning rate: with 1 / 3 / 1
+#   at the full rate the one distillation epoch moved seed 2's scale from 1.28 to 1.59
+#   (validation), test ratios 1.016 / 0.951 / 1.269 for seeds 0 / 1 / 2; the tenth alone gave
+#   1.045 / 1.020 / 1.037 but left seed 1's structure at AbsRel 0.374; with the fourth
+#   homography epoch 0.953 / 0.953 / 0.999, metric AbsRel 0.205 / 0.245 / 0.186
+#   (docs/experiments.md "The demo's learning-rate schedule").
 data:
   dataset: synthetic
   data_path: data/synthetic
@@ -55,13 +61,14 @@ loss:
 optim:
   batch_size: 4
   learning_rate: 1.0e-4
+  lr_milestones: [5]         # x0.1 for the distillation epoch (see the header)
 
-schedule:                    # the paper's 5 / 15 / 5 proportions, shortened
+schedule:                    # the paper's 5 / 15 / 5, shortened (stage 2 the longest)
   warmup:
     epochs: 1
     homo: 10.0
   homography:
-    epochs: 3
+    epochs: 4
     homo: 10.0
   distill:
     epochs: 1

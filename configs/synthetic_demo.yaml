@@ -1,4 +1,4 @@
-# The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages, ~10 min.
+# The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages, ~9 min of training (2 cores).
 # The dataset is generated into data/synthetic at first use and reused afterwards.
 # This file alone is the full model (the study's last row), what `make demo` trains.
 # Run: python -m monopp.train --config configs/synthetic_demo.yaml [--config configs/ablations/no_consist.yaml]

@@ -44,7 +44,12 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from monopp.geometry.normals import DEFAULT_TRAPEZOID  # noqa: E402
-from monopp.geometry.two_view import TwoViewSettings, relative_pose, road_plane  # noqa: E402
+from monopp.geometry.two_view import (  # noqa: E402
+    TwoViewSettings,
+    match_features,
+    relative_pose,
+    road_plane,
+)
 
 # the estimates' medians must agree within this (degrees) for a camera-file suggestion
 AGREEMENT_DEG = 0.3
@@ -107,19 +112,20 @@ def measure(
         target = np.asarray(Image.open(frames[i]).convert("L"))
         source = np.asarray(Image.open(frames[i + gap]).convert("L"))
         row: dict = {"target": frames[i].name, "source": frames[i + gap].name}
-        T = relative_pose(target, source, K, settings)
+        matches = match_features(target, source, settings)  # detected once, used thrice
+        T = None if matches is None else relative_pose(target, source, K, settings, matches)
         if T is not None:
             d = -T[:3, :3].T @ T[:3, 3]  # the source camera's centre in the target frame
             if d[2] < 0:  # the source is behind (a reversing car, or frames in reverse)
                 d = -d
             row["direction_pitch_deg"] = math.degrees(math.atan2(-d[1], d[2]))
-            plane = road_plane(target, source, K, T, settings, trapezoid)
+            plane = road_plane(target, source, K, T, settings, trapezoid, matches=matches)
             if plane is not None:
                 row["plane_pitch_deg"], row["plane_roll_deg"] = plane.pitch_deg, plane.roll_deg
                 row["plane_inliers"] = plane.inliers
-        if poses is not None:
+        if poses is not None and matches is not None:
             G = np.linalg.inv(poses[i + gap]) @ poses[i]  # T_src_tgt: target i, source i + gap
-            plane = road_plane(target, source, K, G, settings, trapezoid)
+            plane = road_plane(target, source, K, G, settings, trapezoid, matches=matches)
             if plane is not None:
                 row["gt_plane_pitch_deg"], row["gt_plane_roll_deg"] = (
                     plane.pitch_deg,

@@ -57,6 +57,7 @@ from monopp.geometry.normals import (
     camera_height_from_depth,
     camera_height_ransac,
     flat_area_mask,
+    in_trapezoid,
     surface_normals,
     trapezoid_mask,
 )
@@ -105,6 +106,7 @@ __all__ = [
     "gamma_to_residual_flow",
     "homogeneous",
     "homography",
+    "in_trapezoid",
     "inverse_3x3",
     "invert_pose",
     "make_pose",

@@ -23,6 +23,7 @@ from monopp.geometry.projection import backproject, pixel_grid
 __all__ = [
     "DEFAULT_TRAPEZOID",
     "surface_normals",
+    "in_trapezoid",
     "trapezoid_mask",
     "flat_area_mask",
     "camera_height_from_depth",
@@ -86,6 +87,31 @@ def surface_normals(depth: Tensor, K: Tensor | Intrinsics, n: int = 1) -> Tensor
     return torch.where(complete, _normalise(total), torch.zeros_like(total))
 
 
+def in_trapezoid(x, y, trapezoid: tuple[float, ...] = DEFAULT_TRAPEZOID):
+    """Bool of x's shape: normalised positions (x, y) inside the trapezoid.
+
+    Works on numpy arrays and torch tensors alike (elementwise comparisons only).
+
+    Args:
+        x: horizontal positions, 0 = left image edge, 1 = right edge.
+        y: vertical positions, 0 = top edge, 1 = bottom edge.
+        trapezoid: (y_top, x_top_left, x_top_right, y_bottom, x_bottom_left, x_bottom_right),
+            normalised as x and y.
+    """
+    if len(trapezoid) != 6:
+        raise ValueError(f"argument 'trapezoid' must have 6 values, got {trapezoid!r}")
+    y_top, xtl, xtr, y_bot, xbl, xbr = (float(v) for v in trapezoid)
+    if not (y_top < y_bot and xtl < xtr and xbl < xbr):
+        raise ValueError(
+            f"argument 'trapezoid' = {trapezoid!r} is not a trapezoid "
+            "(need y_top < y_bottom and left < right)"
+        )
+    t = (y - y_top) / (y_bot - y_top)
+    left = xtl + t * (xbl - xtl)
+    right = xtr + t * (xbr - xtr)
+    return (t >= 0) & (t <= 1) & (x >= left) & (x <= right)
+
+
 def trapezoid_mask(
     height: int,
     width: int,
@@ -98,24 +124,13 @@ def trapezoid_mask(
         height: image height.
         width: image width.
         trapezoid: (y_top, x_top_left, x_top_right, y_bottom, x_bottom_left, x_bottom_right),
-            0 = top/left image edge, 1 = bottom/right edge.
+            0 = top/left image edge, 1 = bottom/right edge (see :func:`in_trapezoid`).
         device: device of the mask.
     """
-    if len(trapezoid) != 6:
-        raise ValueError(f"argument 'trapezoid' must have 6 values, got {trapezoid!r}")
-    y_top, xtl, xtr, y_bot, xbl, xbr = (float(x) for x in trapezoid)
-    if not (y_top < y_bot and xtl < xtr and xbl < xbr):
-        raise ValueError(
-            f"argument 'trapezoid' = {trapezoid!r} is not a trapezoid "
-            "(need y_top < y_bottom and left < right)"
-        )
     grid = pixel_grid(height, width, device=device, dtype=torch.float64)
     x = (grid[:, 0] + 0.5) / width
     y = (grid[:, 1] + 0.5) / height
-    t = (y - y_top) / (y_bot - y_top)
-    left = xtl + t * (xbl - xtl)
-    right = xtr + t * (xbr - xtr)
-    return ((t >= 0) & (t <= 1) & (x >= left) & (x <= right))[:, None]
+    return in_trapezoid(x, y, trapezoid)[:, None]
 
 
 def _masked_median(values: Tensor, mask: Tensor) -> Tensor:

@@ -24,11 +24,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from monopp.geometry.normals import in_trapezoid
+
 __all__ = [
     "RoadPlane",
     "TwoViewSettings",
     "TwoViewPoses",
     "fit_road_plane",
+    "match_features",
     "relative_pose",
     "road_plane",
 ]
@@ -96,8 +99,33 @@ def _matches(a: np.ndarray, b: np.ndarray, settings: TwoViewSettings):
     return pa, pb
 
 
+def match_features(
+    target, source, settings: TwoViewSettings = TwoViewSettings()
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """One pair's feature matches: (target positions, source positions), N x 2 pixels each.
+
+    Detection (``settings.detector``, ``settings.features``) and Lowe's ratio test
+    (``settings.ratio``); None when fewer than ``settings.min_inliers`` matches survive.
+    The result can be passed to :func:`relative_pose` and :func:`road_plane` (``matches=``)
+    so that a pair's features are detected once.
+
+    Args:
+        target: The target frame (H x W grey or H x W x 3 RGB, uint8; a PIL image works).
+        source: The source frame, same size.
+        settings: Detector, feature count and ratio.
+    """
+    a, b = _grey(target), _grey(source)
+    if a.shape != b.shape:
+        raise ValueError(f"two-view matches: frames of sizes {a.shape} and {b.shape}")
+    return _matches(a, b, settings)
+
+
 def relative_pose(
-    target, source, K: np.ndarray, settings: TwoViewSettings = TwoViewSettings()
+    target,
+    source,
+    K: np.ndarray,
+    settings: TwoViewSettings = TwoViewSettings(),
+    matches: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray | None:
     """T_src_tgt (4x4, unit translation) between two frames, or None where unreliable.
 
@@ -106,6 +134,8 @@ def relative_pose(
         source: The source frame, same size.
         K: 3x3 pixel intrinsics of these frames.
         settings: Feature count, inlier and parallax gates, RANSAC threshold.
+        matches: this pair's :func:`match_features` result, when already computed (the
+            frames are then not searched again).
 
     Returns:
         None when too few matches or inliers survive, or the median parallax of the inliers
@@ -113,11 +143,8 @@ def relative_pose(
     """
     import cv2
 
-    a, b = _grey(target), _grey(source)
-    if a.shape != b.shape:
-        raise ValueError(f"two-view pose: frames of sizes {a.shape} and {b.shape}")
     K = np.asarray(K, dtype=np.float64)
-    matched = _matches(a, b, settings)
+    matched = match_features(target, source, settings) if matches is None else matches
     if matched is None:
         return None
     pa, pb = matched
@@ -263,31 +290,23 @@ def road_plane(
     trapezoid: tuple[float, ...] = (0.55, 0.35, 0.65, 1.0, 0.0, 1.0),
     threshold_px: float = 1.0,
     min_matches: int = 20,
+    matches: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> RoadPlane | None:
     """The road plane of one pair's feature matches inside ``trapezoid``, given its pose.
 
     The matches of :func:`relative_pose` (``settings``) whose target position lies in the
     trapezoid (normalised, as :func:`monopp.geometry.normals.trapezoid_mask`) go to
     :func:`fit_road_plane`. With the pair's two-view pose (unit translation) the normal is a
-    scale-free estimate of the camera's pitch and roll against the road.
+    scale-free estimate of the camera's pitch and roll against the road. ``matches``: the
+    pair's :func:`match_features` result when already computed.
     """
-    a, b = _grey(target), _grey(source)
-    if a.shape != b.shape:
-        raise ValueError(f"road plane: frames of sizes {a.shape} and {b.shape}")
-    matched = _matches(a, b, settings)
+    height, width = _grey(target).shape
+    matched = match_features(target, source, settings) if matches is None else matches
     if matched is None:
         return None
     pa, pb = matched
-    height, width = a.shape
-    y_top, xtl, xtr, y_bot, xbl, xbr = (float(v) for v in trapezoid)
-    x, y = (pa[:, 0] + 0.5) / width, (pa[:, 1] + 0.5) / height
-    along = (y - y_top) / (y_bot - y_top)
-    inside = (
-        (along >= 0)
-        & (along <= 1)
-        & (x >= xtl + along * (xbl - xtl))
-        & (x <= xtr + along * (xbr - xtr))
-    )
+    x, y = (pa[:, 0] + 0.5) / width, (pa[:, 1] + 0.5) / height  # OpenCV: 0 = first centre
+    inside = in_trapezoid(x, y, trapezoid)
     return fit_road_plane(pa[inside], pb[inside], K, T_src_tgt, threshold_px, min_matches)
 
 

@@ -1,5 +1,6 @@
 import math
 
+import numpy as np
 import pytest
 import torch
 from closed_form import BOX_SIDE, BOX_TOP, CITYSCAPES, KITTI, ROAD, ROLLED, make_scene
@@ -11,6 +12,7 @@ from monopp.geometry import (
     camera_height_ransac,
     flat_area_mask,
     gamma_to_depth,
+    in_trapezoid,
     pixel_grid,
     surface_normals,
     trapezoid_mask,
@@ -71,6 +73,21 @@ def test_trapezoid_mask_shape():
     assert row.sum().item() == pytest.approx(0.2 * 20 + 0.1 * 20 * 2, abs=2)
     with pytest.raises(ValueError, match="trapezoid"):
         trapezoid_mask(10, 20, (0.5, 0.6, 0.4, 1.0, 0.0, 1.0))
+
+
+def test_in_trapezoid_points_by_hand_and_against_the_mask():
+    trap = (0.5, 0.4, 0.6, 1.0, 0.0, 1.0)
+    # at y = 0.6 (a fifth of the way down) the edges are at x = 0.32 and 0.68
+    x = np.array([0.5, 0.31, 0.33, 0.67, 0.69, 0.5, 0.0, 1.0, 0.5])
+    y = np.array([0.75, 0.6, 0.6, 0.6, 0.6, 0.49, 1.0, 1.0, 1.01])
+    expected = [True, False, True, True, False, False, True, True, False]
+    assert in_trapezoid(x, y, trap).tolist() == expected
+    # numpy points at the pixel centres give the torch mask, pixel for pixel
+    ys, xs = np.mgrid[0:10, 0:20]
+    points = in_trapezoid((xs + 0.5) / 20, (ys + 0.5) / 10, trap)
+    assert np.array_equal(points, trapezoid_mask(10, 20, trap)[0, 0].numpy())
+    with pytest.raises(ValueError, match="6 values"):
+        in_trapezoid(x, y, trap[:5])
 
 
 @pytest.mark.parametrize("camera", list(CAMERAS))

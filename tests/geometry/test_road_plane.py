@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from monopp.geometry.two_view import TwoViewSettings, fit_road_plane, relative_pose, road_plane
+from monopp.geometry.two_view import (
+    TwoViewSettings,
+    fit_road_plane,
+    match_features,
+    relative_pose,
+    road_plane,
+)
 from tests.conftest import require_shared
 
 SEQ2 = "data/kitti_odometry_clips/VisualOdometry/KITTI_sequence_2"
@@ -120,3 +126,22 @@ def test_real_kitti_road_lies_a_camera_height_below():
     assert 1.5 < np.median(heights) < 1.95
     assert 0.0 < np.median(pitches) < 4.0
     assert abs(np.median(two_view) - np.median(pitches)) < 1.0
+
+
+def test_matches_computed_once_give_the_same_pose_and_plane():
+    """relative_pose / road_plane with a pair's match_features equal the self-matching calls."""
+    root = require_shared(SEQ2) / SEQ2
+    files = sorted((root / "image_l").glob("*.png"))
+    a, b = (np.asarray(Image.open(files[k]).convert("L")) for k in (1, 0))
+    matches = match_features(a, b, SIFT)
+    assert matches is not None and matches[0].shape == matches[1].shape
+    T = relative_pose(a, b, K_SEQ2, SIFT)
+    assert np.array_equal(relative_pose(a, b, K_SEQ2, SIFT, matches), T)
+    once = road_plane(a, b, K_SEQ2, T, SIFT, matches=matches)
+    again = road_plane(a, b, K_SEQ2, T, SIFT)
+    assert once is not None and np.array_equal(once.normal, again.normal)
+    assert (once.inverse_height, once.inliers) == (again.inverse_height, again.inliers)
+    # the matches given are the ones used: read backwards (source as target) under this pose
+    # they fit another plane, or none
+    backwards = road_plane(a, b, K_SEQ2, T, SIFT, matches=(matches[1], matches[0]))
+    assert backwards is None or not np.allclose(backwards.normal, once.normal)

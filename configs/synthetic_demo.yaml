@@ -27,6 +27,12 @@
 #   1.045 / 1.020 / 1.037 but left seed 1's structure at AbsRel 0.374; with the fourth
 #   homography epoch 0.953 / 0.953 / 0.999, metric AbsRel 0.205 / 0.245 / 0.186
 #   (docs/experiments.md "The demo's learning-rate schedule").
+# - learning rate 4e-4 (the Monodepth2 1e-4 is for ImageNet-initialised encoders): from
+#   scratch in 336 steps even a student trained on the GT depth itself reaches only median-
+#   scaled AbsRel 0.176 at 1e-4 and 0.142 at 4e-4; here seeds 0 / 1 / 2 at 4e-4: ratio
+#   1.051 / 0.967 / 1.038, median-scaled AbsRel 0.180 / 0.179 / 0.192 (1e-4: 0.195 / 0.244
+#   / 0.190); 8e-4 collapsed seed 1 to the maximum depth (docs/experiments.md "The demo's
+#   learning rate, and what 336 steps allow").
 data:
   dataset: synthetic
   data_path: data/synthetic
@@ -60,7 +66,7 @@ loss:
 
 optim:
   batch_size: 4
-  learning_rate: 1.0e-4
+  learning_rate: 4.0e-4      # from scratch (see the header)
   lr_milestones: [5]         # x0.1 for the distillation epoch (see the header)
 
 schedule:                    # the paper's 5 / 15 / 5, shortened (stage 2 the longest)

@@ -149,7 +149,9 @@ class MonoPP(nn.Module):
         self.cfg = cfg
         self.scales = tuple(range(m.num_scales))
         self.mono_encoder = ResNetEncoder(m.mono_encoder_layers, m.pretrained)
-        self.depth_decoder = DepthDecoder(self.mono_encoder.num_ch_enc, self.scales)
+        self.depth_decoder = DepthDecoder(
+            self.mono_encoder.num_ch_enc, self.scales, m.depth_slope_floor
+        )
         if m.initial_depth > 0:
             self.depth_decoder.start_at_depth(m.initial_depth, m.min_depth, m.max_depth)
         self.pose_net = PoseNet(

@@ -542,3 +542,9 @@ def test_optional_fields_accept_null():
     assert _convert(3, int | None, "x.y", problems) == 3
     assert _convert("a", int | None, "x.y", problems) is _INVALID
     assert [str(p) for p in problems] == ["x.y = 'a': expected int or null"]
+
+
+def test_depth_slope_floor_is_a_slope_below_the_sigmoids_largest():
+    assert load_config(overrides=["model.depth_slope_floor=1e-6"]).model.depth_slope_floor == 1e-6
+    problem = only_problem("model.depth_slope_floor=0.3")
+    assert problem.path == "model.depth_slope_floor" and "0.25" in problem.expected

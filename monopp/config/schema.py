@@ -126,6 +126,12 @@ class ModelConfig:
         initial_depth: Depth in metres the student predicts everywhere before training (its
             disparity heads start there); 0 = the plain sigmoid start (about 0.2 m with the
             default range), which suits scale-less training but is far from metres.
+        depth_slope_floor: Smallest slope s (1 - s) of the disparity sigmoid that the
+            backward pass uses (0 <= floor < 0.25; the forward is unchanged). 0 = the plain
+            sigmoid, whose gradient is exactly 0 once a head saturates (every pixel at
+            max_depth or min_depth: measured after large early steps at high learning rates),
+            after which the student never moves again; 1e-6 keeps it learning and touches
+            only depths within 0.1% of the bounds (docs/experiments.md).
         initial_speed: Metres per frame straight ahead that the pose net predicts before
             training (its translation bias); 0 = no motion (Monodepth2). On a short clip
             L_homo is flat in the length below about half the true one, so a pose net that
@@ -166,6 +172,7 @@ class ModelConfig:
     flow_max: float = 100.0
     num_scales: int = 4
     initial_depth: float = 0.0
+    depth_slope_floor: float = 0.0
     initial_speed: float = 0.0
     pose_translation_scale: float = 0.01
     pose_rotation_scale: float = 0.01

@@ -80,6 +80,8 @@ def _validate(cfg: Config, rejected: Iterable[str] = ()) -> list[ConfigProblem]:
     check(m.flow_min < 0, "model.flow_min", "a negative flow in pixels")
     check(m.flow_max > 0, "model.flow_max", "a positive flow in pixels")
     in_range("model.num_scales", 1, 4)
+    check(0 <= m.depth_slope_floor < 0.25, "model.depth_slope_floor",
+          "a slope in [0, 0.25) (the sigmoid's largest slope is 0.25; 0 = the plain sigmoid)")
     check(m.initial_depth == 0 or m.min_depth < m.initial_depth < m.max_depth,
           "model.initial_depth", "0 or a depth between model.min_depth and model.max_depth",
           reads=("model.min_depth", "model.max_depth"))

@@ -9,9 +9,39 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-__all__ = ["DepthDecoder", "UNetDecoder", "disp_to_depth"]
+__all__ = ["DepthDecoder", "UNetDecoder", "disp_to_depth", "live_sigmoid"]
 
 DECODER_CHANNELS = (16, 32, 64, 128, 256)
+
+
+class _LiveSigmoid(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x: Tensor, floor: float) -> Tensor:  # noqa: D102
+        s = torch.sigmoid(x)
+        ctx.save_for_backward(s)
+        ctx.floor = floor
+        return s
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):  # noqa: D102
+        (s,) = ctx.saved_tensors
+        return grad * (s * (1.0 - s)).clamp_min(ctx.floor), None
+
+
+def live_sigmoid(x: Tensor, floor: float = 1e-6) -> Tensor:
+    """torch.sigmoid whose backward uses a slope of at least ``floor``.
+
+    The forward is the sigmoid, bit for bit. Its slope s (1 - s) is exactly 0 in float32 once
+    the sigmoid rounds to 0 or 1, and below Adam's epsilon long before: a depth head whose
+    logits all got there (every pixel at model.max_depth or model.min_depth, measured after
+    large early steps) has no gradient left and never moves again. With the slope floored the
+    loss still reaches the logits, and Adam's normalised steps bring them back. At 1e-6 the
+    floor acts only for |logit| > 13.8. ``floor`` 0, or no grad mode (inference, export):
+    plain torch.sigmoid.
+    """
+    if floor > 0 and torch.is_grad_enabled() and x.requires_grad:
+        return _LiveSigmoid.apply(x, floor)
+    return torch.sigmoid(x)
 
 
 class ConvBlock(nn.Module):
@@ -38,6 +68,8 @@ class UNetDecoder(nn.Module):
         scales: scales that get an output head.
         num_out: channels per head.
     """
+
+    activation = staticmethod(torch.sigmoid)
 
     def __init__(
         self, num_ch_enc: Sequence[int], scales: Sequence[int] = (0, 1, 2, 3), num_out: int = 1
@@ -85,15 +117,33 @@ class UNetDecoder(nn.Module):
                 x = torch.cat([x, features[i - 1]], dim=1)
             x = self.up_b[step](x)
             if i in wanted and str(i) in self.heads:
-                outputs[i] = torch.sigmoid(self.heads[str(i)](x))
+                outputs[i] = self.activation(self.heads[str(i)](x))
         return outputs
 
 
 class DepthDecoder(UNetDecoder):
-    """Sigmoid disparity at scales 0-3 (see :func:`disp_to_depth`)."""
+    """Sigmoid disparity at scales 0-3 (see :func:`disp_to_depth`).
 
-    def __init__(self, num_ch_enc: Sequence[int], scales: Sequence[int] = (0, 1, 2, 3)):
+    Args:
+        num_ch_enc: channels of the five encoder features.
+        scales: scales that get an output head.
+        slope_floor: the heads' backward slope floor (:func:`live_sigmoid`; 0 = the plain
+            sigmoid, ``model.depth_slope_floor``).
+    """
+
+    def __init__(
+        self,
+        num_ch_enc: Sequence[int],
+        scales: Sequence[int] = (0, 1, 2, 3),
+        slope_floor: float = 0.0,
+    ):
         super().__init__(num_ch_enc, scales, num_out=1)
+        if not 0 <= slope_floor < 0.25:
+            raise ValueError(f"slope_floor must be in [0, 0.25), got {slope_floor}")
+        self.slope_floor = float(slope_floor)
+
+    def activation(self, x: Tensor) -> Tensor:  # noqa: D102
+        return live_sigmoid(x, self.slope_floor)
 
     def start_at_depth(self, depth: float, min_depth: float, max_depth: float) -> None:
         """Bias the heads so that the untrained decoder predicts about ``depth`` everywhere.

@@ -130,3 +130,47 @@ def test_pose_translation_scale_multiplies_only_the_translation():
         rot_s, t_s = small.motion(a, b)
         rot_b, t_b = big.motion(a, b)
     assert torch.allclose(rot_s, rot_b) and torch.allclose(t_b, 100 * t_s, rtol=1e-5)
+
+
+def test_live_sigmoid_forward_is_the_sigmoid_and_a_saturated_head_still_learns():
+    from monopp.networks.depth_decoder import live_sigmoid
+
+    LIVE_SLOPE = 1e-6
+    x = torch.tensor([-200.0, -30.0, -13.0, -4.0, 0.0, 3.0, 16.0, 40.0], requires_grad=True)
+    s = live_sigmoid(x, LIVE_SLOPE)
+    assert torch.equal(s, torch.sigmoid(x.detach()))
+    s.sum().backward()
+    slope = torch.sigmoid(x.detach()) * (1 - torch.sigmoid(x.detach()))
+    # unchanged where the sigmoid has a slope, the floor where float32 has none left
+    inside = slope >= LIVE_SLOPE
+    assert torch.equal(x.grad[inside], slope[inside])
+    assert torch.equal(x.grad[~inside], torch.full_like(x.grad[~inside], LIVE_SLOPE))
+    assert slope[0] == 0 and slope[-1] == 0 and (x.grad > 0).all()
+    # without grad mode it is plain torch.sigmoid (inference and export see no custom op)
+    with torch.no_grad():
+        assert torch.equal(live_sigmoid(x, LIVE_SLOPE), torch.sigmoid(x))
+    # a depth decoder whose heads saturated (every pixel at the maximum depth) learns its way
+    # back under Adam towards a nearer target; with the plain sigmoid it stays at the bound
+    torch.manual_seed(0)
+    enc = ResNetEncoder(18).eval()
+    with torch.no_grad():
+        feats = [f.detach() for f in enc(torch.rand(1, 3, 64, 64))]
+    medians = {}
+    for name, floor in (("live", LIVE_SLOPE), ("plain", 0.0)):
+        torch.manual_seed(1)
+        dec = DepthDecoder(enc.num_ch_enc, scales=(0,), slope_floor=floor)
+        with torch.no_grad():
+            dec.heads["0"].bias.fill_(-40.0)
+        assert (disp_to_depth(dec(feats)[0], 0.1, 100.0) > 99.99).all()
+        opt = torch.optim.Adam(dec.parameters(), lr=0.5)
+        for _ in range(120):
+            depth = disp_to_depth(dec(feats, scales=(0,))[0], 0.1, 100.0)
+            loss = (torch.log(depth) - torch.log(torch.tensor(10.0))).abs().mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        medians[name] = disp_to_depth(dec(feats, scales=(0,))[0], 0.1, 100.0).median().item()
+    assert medians["plain"] > 99.99  # dead: the gradient is below Adam's epsilon
+    assert medians["live"] < 50.0
+    with pytest.raises(ValueError, match="slope_floor"):
+        DepthDecoder(enc.num_ch_enc, slope_floor=0.3)

@@ -29,9 +29,9 @@
 #   (docs/experiments.md "The demo's learning-rate schedule").
 # - learning rate 4e-4 (the Monodepth2 1e-4 is for ImageNet-initialised encoders): from
 #   scratch in 336 steps even a student trained on the GT depth itself reaches only median-
-#   scaled AbsRel 0.176 at 1e-4 and 0.142 at 4e-4; here seeds 0 / 1 / 2 at 4e-4: ratio
+#   scaled AbsRel 0.185 at 1e-4 and 0.139 at 4e-4 (3 seeds); here seeds 0 / 1 / 2 at 4e-4: ratio
 #   1.051 / 0.967 / 1.038, median-scaled AbsRel 0.180 / 0.179 / 0.192 (1e-4: 0.195 / 0.244
-#   / 0.190); 8e-4 collapsed seed 1 to the maximum depth (docs/experiments.md "The demo's
+#   / 0.190); 8e-4 collapsed seed 1 to the minimum depth (docs/experiments.md "The demo's
 #   learning rate, and what 336 steps allow").
 data:
   dataset: synthetic

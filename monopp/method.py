@@ -573,9 +573,8 @@ class MonoPP(nn.Module):
         )
         flats = []
         for s, depth_s in enumerate(depths):
-            warped = [
-                warp_with_depth(batch.sources[o], depth_s, poses[o], K, rays)[0] for o in offsets
-            ]
+            warps = [warp_with_depth(batch.sources[o], depth_s, poses[o], K, rays) for o in offsets]
+            warped = [w for w, _ in warps]
             value, auto = mono_loss(
                 target,
                 warped,
@@ -584,6 +583,7 @@ class MonoPP(nn.Module):
                 cfg_l.automask,
                 keep_for_mono if (stage.static_mask and static is not None) else None,
                 identity,
+                [v for _, v in warps] if cfg_l.mono_out_of_view == "mask" else None,
             )
             terms["mono"] = terms["mono"] + value / n_scales
             image_s = F.interpolate(target, size=disps_native[s].shape[-2:], mode="area")

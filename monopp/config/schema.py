@@ -239,6 +239,10 @@ class LossConfig:
     Attributes:
         ssim_alpha: Weight of the SSIM part of the photometric error, in [0, 1].
         automask: Monodepth2 auto-masking of pixels that the unwarped source explains better.
+        mono_out_of_view: What L_mono does with a target pixel that the student's depth and
+            pose project outside a source image: "border" (it takes the source's border
+            value, as in Monodepth2) or "mask" (that source is not a candidate of the
+            pixel's minimum; a pixel outside every source is left out).
         certainty_mask: Mask L_pp, and the teacher depths M_static and L_consist read, by
             M_cert (docs/masks.md).
         pp_automask: Which auto-mask masks L_pp: "student" (the student's M_auto of L_mono)
@@ -271,6 +275,7 @@ class LossConfig:
 
     ssim_alpha: float = 0.85
     automask: bool = True
+    mono_out_of_view: Literal["border", "mask"] = "border"
     certainty_mask: bool = True
     pp_automask: Literal["student", "teacher"] = "student"
     consist_static_mask: bool = True

@@ -46,6 +46,7 @@ def mono_loss(
     use_automask: bool = True,
     mask: Tensor | None = None,
     identity_errors: Sequence[Tensor] | None = None,
+    valid: Sequence[Tensor] | None = None,
 ) -> tuple[Tensor, Tensor]:
     """L_mono: minimum reprojection error over sources, auto-masked (Monodepth2).
 
@@ -59,17 +60,28 @@ def mono_loss(
         identity_errors: optional, per source, [B,1,H,W] pe(source, target) for the
             auto-mask, when the caller reuses them (they do not depend on the depth); computed
             here otherwise.
+        valid: optional, per source, [B,1,H,W] bool: the warp sampled inside that source.
+            Given, an outside sample is no candidate of the minimum (nor of the auto-mask's
+            comparison), and a pixel with no inside sample is left out; None: every sample
+            counts (Monodepth2's border padding).
 
     Returns:
         (loss, the mask used [B,1,H,W] bool).
     """
     reprojection = [photometric_error(w, target, alpha) for w in warped]
+    if valid is not None:
+        reprojection = [
+            torch.where(v, e, torch.full_like(e, _INVALID_ERROR))
+            for e, v in zip(reprojection, valid, strict=True)
+        ]
     best, _ = min_over(reprojection)
     keep = torch.ones_like(best, dtype=torch.bool)
+    if valid is not None:
+        keep = torch.stack(list(valid)).any(dim=0)
     if use_automask:
         if identity_errors is None:
             identity_errors = [photometric_error(s, target, alpha) for s in sources]
-        keep = automask(reprojection, identity_errors)
+        keep = keep & automask(reprojection, identity_errors)
     if mask is not None:
         keep = keep & mask
     return masked_mean(best, keep), keep

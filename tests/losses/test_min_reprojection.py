@@ -90,3 +90,28 @@ def test_a_pixel_outside_the_extra_mask_contributes_nothing(case):
         assert torch.all(w.grad[..., 0, 0] == 0) and torch.isfinite(w.grad).all()
     # the winner of each kept pixel gets the gradient, the loser none
     assert bad[1].grad[..., 0, 1].abs().sum() > 0 and torch.all(bad[0].grad[..., 0, 1] == 0)
+
+
+def test_a_sample_outside_its_source_is_no_candidate(case):
+    """loss.mono_out_of_view "mask": an outside sample neither wins the minimum nor keeps the
+    pixel through the auto-mask; a pixel outside every source is left out."""
+    target, warped, sources = case
+    valid = [
+        grid([False, True, True, True, True, False], torch.bool),  # a outside at p0 and p5
+        grid([True, True, True, True, True, False], torch.bool),  # b outside at p5
+    ]
+    loss, keep = mono_loss(target, warped, sources, alpha=0.0, valid=valid)
+    # p0: a's 0.125 is outside, b's 0.5 loses to the unwarped 0.25: masked. p5: no source.
+    assert torch.equal(keep, grid([False, True, False, False, True, False], torch.bool))
+    assert loss.item() == (0.125 + 0.5) / 2  # exact
+    # without the auto-mask p0 counts with b's error, p5 still not
+    plain, keep_all = mono_loss(
+        target, warped, sources, alpha=0.0, use_automask=False, valid=valid
+    )
+    assert torch.equal(keep_all, grid([True] * 5 + [False], torch.bool))
+    assert plain.item() == pytest.approx((0.5 + 0.125 + 0.25 + 0.0625 + 0.5) / 5, rel=1e-7)
+    # every sample inside: the same as no validity at all
+    inside = [torch.ones(1, 1, 2, 3, dtype=torch.bool)] * 2
+    assert mono_loss(target, warped, sources, alpha=0.0, valid=inside)[0].item() == (
+        mono_loss(target, warped, sources, alpha=0.0)[0].item()
+    )

@@ -649,6 +649,14 @@ class MonoPP(nn.Module):
                 ) / (len(offsets) * 2**s)
             if s == 0:
                 maps["auto_mask"] = auto
+                if not self.training:
+                    # every pixel's min(best warped, best unwarped) error: Monodepth2's loss
+                    # before its mask, which a better warp can only lower (validation only)
+                    errors = [photometric_error(w, target, alpha) for w in warped]
+                    errors += identity or [
+                        photometric_error(batch.sources[o], target, alpha) for o in offsets
+                    ]
+                    maps["mono_all"] = torch.stack(errors).amin(dim=0).detach()
         if flats:  # one pass over the warped sources' errors for the flat masks of all scales
             terms["homo"] = homography_loss(
                 target,

@@ -69,11 +69,18 @@ __all__ = [
 VALIDATION_KEYS = (
     "mono",
     "homo",
+    "mono_all",
+    "mono_keep",
     *(f"metric/{k}" for k in METRIC_NAMES),
     *(f"median/{k}" for k in (*METRIC_NAMES, "ratio")),
     *(f"teacher/{k}" for k in ("coverage", "abs_rel", "ratio", "student_abs_rel")),
 )
 """What :meth:`Trainer.validate` can report, in a fixed order (a value only where it had data).
+
+``mono`` / ``homo``: the selection stage's L_mono (the mean over the auto-mask's pixels) and
+L_homo. ``mono_all``: the mean over every pixel of min(best warped, best unwarped) error, the
+photometric fit before the auto-mask (a better warp can only lower it, where the masked mean
+also moves with which pixels the mask keeps); ``mono_keep``: the fraction the auto-mask keeps.
 
 ``teacher/*`` (a model with a teacher, data with GT): the depth M_static and L_consist read
 (D_pp of the best-fitting pair): ``coverage`` the fraction of pixels that have one,
@@ -557,6 +564,8 @@ class Trainer:
                 out = self.model(batch, SELECTION_STAGE, teacher_depth=measure, homo_on_prior=True)
                 for name in ("mono", "homo"):
                     sums[index[name]] += (float(out.terms[name]) * n, n)
+                sums[index["mono_all"]] += (float(out.maps["mono_all"].mean()) * n, n)
+                sums[index["mono_keep"]] += (float(out.maps["auto_mask"].float().mean()) * n, n)
                 depth, teacher = out.depth, out.maps.get("teacher_depth")
             else:
                 depth = self.model.predict_depth(batch.target_aug)[0]

@@ -200,3 +200,28 @@ def test_a_bf16_frozen_teacher_stays_within_1_percent_of_fp32(frozen_model, batc
     for name in ("mono", "consist"):
         x, y = float(a.terms[name]), float(b.terms[name])
         assert abs(x - y) <= 0.02 * abs(y), (name, x, y)
+
+
+def test_validation_reports_the_photometric_fit_before_the_auto_mask(batch):
+    """In eval mode maps["mono_all"] is every pixel's min(best warped, best unwarped) error:
+    on the auto-mask's pixels the warped error L_mono averages, elsewhere the unwarped one."""
+    from monopp.losses import photometric_error
+    from monopp.trainer import SELECTION_STAGE
+
+    model = model_with_motion(config("model.num_scales=1"))
+    model.eval()
+    with torch.no_grad():
+        out = model(batch, SELECTION_STAGE, homo_on_prior=True)
+    fit, keep = out.maps["mono_all"], out.maps["auto_mask"]
+    assert fit.shape == keep.shape == batch.target[:, :1].shape
+    assert 0.05 < keep.float().mean() < 0.95  # both kinds of pixel are in the case
+    mono = float(out.terms["mono"])
+    assert float(fit[keep].mean()) == pytest.approx(mono, rel=1e-6)
+    identity = torch.stack(
+        [photometric_error(s, batch.target, 0.85) for s in batch.sources.values()]
+    ).amin(dim=0)
+    assert torch.allclose(fit[~keep], identity[~keep], rtol=1e-6, atol=1e-7)
+    assert torch.all(fit <= identity + 1e-7)
+    model.train()  # the training forward does not compute it
+    with torch.no_grad():
+        assert "mono_all" not in model(batch, SELECTION_STAGE, homo_on_prior=True).maps

@@ -28,11 +28,17 @@ model:
   initial_speed: 1.0         # m/frame straight ahead at the start: L_homo is flat in the
                              # length below ~half the true one, so a pose net at zero stays
   road_normal: learned       # the camera files give no pitch / roll: learn a correction
+  depth_slope_floor: 1.0e-6  # the sigmoid's backward never exactly 0: with SIFT's prior two
+                             # of three sequence-2 students saturated at max_depth without it
 
 loss:
   homo_pose_grad: translation  # L_homo trains the translation; L_mono the rotation
   flat:
     prior_fallback: 0.3
+  two_view:                  # the prior's per-pair estimate: SIFT, about 3x more accurate in
+    detector: sift           # the direction of travel than ORB (sequence 2: 0.58 deg median);
+    ratio: 0.7               # unaligned ATE 0.060 / 0.066 / 0.062 m on seeds 0 / 1 / 2
+    ransac_px: 0.3           # against ORB's 0.074 / 0.050 / 0.078 (README "Real video")
 
 optim:
   batch_size: 4
@@ -42,7 +48,7 @@ optim:
 
 schedule:                    # 5 / 15 / 5 proportions; L_homo from the first step
   warmup:                    # prior: the pose net's rotation and direction against each
-    epochs: 4                # pair's two-view estimate (ORB + essential matrix; never the
+    epochs: 4                # pair's two-view estimate (SIFT + essential matrix; never the
     homo: 10.0               # length, which stays L_homo's): without it the from-scratch
     prior: 10.0              # pose net misses the turn of KITTI_sequence_2 (README "Real video")
   homography:

@@ -23,6 +23,11 @@ the control's, and writes ``RUN/report.md`` with ``RUN/report/*.png``:
   into ``RUN/kitti_infer``, and their depth maps (one fixed colour scale for every frame,
   :data:`KITTI_COLOUR_RANGE`) and per-frame camera-height estimates (a
   model trained only on the synthetic world is not expected to do well there);
+* the pose net of each run with a checkpoint on every drive of the validation and test
+  splits, against the world's GT poses (:func:`pose_on_drives`, the numbers of ``python -m
+  monopp.evaluate --pose --sequence DRIVE``, also written to ``RUN/report/pose.json``): the
+  depth's scale comes through the pose, and the selection value uses the pose net on the
+  validation drive;
 * the wall time of the whole demo (``--started-at``) and the training time of each run.
 
 Exit status: 0 = written, 2 = a run's metrics.json or checkpoint is missing or unreadable.
@@ -495,6 +500,59 @@ def _frames_section(records: list[dict[str, Any]], stage: str, requested: int) -
     return lines
 
 
+def pose_on_drives(checkpoint: Path, snippet_length: int = 5) -> list[dict[str, Any]]:
+    """The pose net of ``checkpoint`` on each drive of its validation and test splits.
+
+    For each drive (in split order) the numbers of :func:`monopp.evaluation.pose.
+    evaluate_trajectory` on all its frames, as ``python -m monopp.evaluate --pose`` prints
+    them (snippets of ``snippet_length`` frames, or the whole drive if it is shorter),
+    plus the split and drive names. A split file that is absent is left out.
+    """
+    from monopp.data.splits import read_split_lines, split_path
+    from monopp.evaluation import pose as pe
+
+    net, cfg = pe.load_pose_model(checkpoint, "cpu")
+    rows = []
+    for mode in ("val", "test"):
+        path = split_path(cfg.data.splits_dir, cfg.data.split, mode)
+        if not Path(path).is_file():
+            continue
+        drives = list(dict.fromkeys(line.text.split()[0] for line in read_split_lines(path)))
+        for drive in drives:
+            frames, gt = pe.read_pose_sequence(cfg.data.data_path, drive, cfg.data.image_ext)
+            pred = pe.predict_relative_poses(net, frames, cfg.data.height, cfg.data.width)
+            length = min(snippet_length, len(frames))
+            rows.append({"split": mode, "drive": drive,
+                         **pe.evaluate_trajectory(gt, pred, length)})  # fmt: skip
+    return rows
+
+
+def _pose_section(poses: list[tuple[str, list[dict[str, Any]]]]) -> list[str]:
+    lines = ["## The pose net on the unseen drives", ""]
+    if not poses:
+        return [*lines, "No run with a checkpoint.", ""]
+    lines += [
+        "The depth's metres come through the pose (L_homo sets its length, L_mono ties the "
+        "depth to it), so the pose net is scored too: each validation and test drive's "
+        "whole trajectory chained from the pose net's frame-to-frame poses against the GT "
+        "(scale GT/pred is the least-squares factor of the whole trajectory; ATE over "
+        "5-frame snippets, or the drive if shorter: `python -m monopp.evaluate --pose`).",
+        "",
+        "| model | split | drive | frames | GT path (m) | scale GT/pred | ATE unaligned (m) "
+        "| ATE per-snippet scale (m) | end-point error |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for label, rows in poses:
+        for r in rows:
+            t = r["trajectory"]
+            lines.append(
+                f"| {label} | {r['split']} | `{r['drive']}` | {r['num_frames']} | "
+                f"{t['path_length']:.1f} | {t['scale']:.3f} | {r['ate_unaligned']['mean']:.4f} "
+                f"| {r['ate_aligned']['mean']:.4f} | {t['final_error']:.2f} m |"
+            )
+    return [*lines, ""]
+
+
 def _kitti_section(kitti: dict[str, Any] | None, root: str | None) -> list[str]:
     lines = ["## Real KITTI frames", ""]
     if root is None:
@@ -636,6 +694,19 @@ def write_report(args, run: Path, checkpoint: Path) -> Path:
             "",
         ]
     lines += _frames_section(records, stage, args.frames)
+    poses = []
+    for label, path, _ in models:
+        ckpt = checkpoint if path == run else path / "checkpoints" / "last.pt"
+        if ckpt.is_file():
+            print(f"{PROG}: the pose net of {ckpt} on the validation and test drives")
+            try:
+                poses.append((label, pose_on_drives(ckpt)))
+            except (DataError, OSError, ValueError) as error:  # + Checkpoint-, SplitError
+                raise ReportError(f"the pose of {ckpt} on its drives: {error}") from None
+    (out / "pose.json").write_text(
+        json.dumps({label: rows for label, rows in poses}, indent=2) + "\n"
+    )
+    lines += _pose_section(poses)
     lines += _kitti_section(kitti, args.kitti)
     lines += ["## Time", ""]
     for label, path, _ in models:

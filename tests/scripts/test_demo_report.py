@@ -119,6 +119,36 @@ def test_report_with_the_claim_the_tables_and_the_frames(runs, tmp_path, capsys)
     assert "Skipped: no KITTI frames under" in text
 
 
+def test_the_pose_of_each_unseen_drive_is_the_pose_evaluation_s(runs, tmp_path):
+    """The report's pose rows are `monopp.evaluate --pose`'s numbers for each drive."""
+    run, control = runs
+    argv = ["--run", str(run), "--control", str(control), "--frames", "1"]
+    assert _script().main(argv) == 0
+    text = (run / "report.md").read_text()
+    saved = json.loads((run / "report" / "pose.json").read_text())
+    assert list(saved) == ["full MonoPP"]  # the hand-made control has no checkpoint
+    cfg = load_config([run / "config.yaml"])
+    drives = {"val": "2011_01_01/2011_01_01_drive_0001_sync",
+              "test": "2011_01_01/2011_01_01_drive_0002_sync"}  # fmt: skip
+    assert [(r["split"], r["drive"]) for r in saved["full MonoPP"]] == list(drives.items())
+    for (split, drive), row in zip(drives.items(), saved["full MonoPP"], strict=True):
+        out = tmp_path / split
+        args = ["--pose", "--checkpoint", str(run / "checkpoints" / "last.pt"),
+                "--data-path", cfg.data.data_path, "--sequence", drive,
+                "--snippet-length", "4", "--output", str(out), "--quiet"]  # fmt: skip
+        assert evaluate(args) == 0
+        cli = json.loads((out / "pose_metrics.json").read_text())
+        assert row["num_frames"] == cli["num_frames"] == 4 and row["num_snippets"] == 1
+        traj = cli["trajectory"]
+        assert row["trajectory"]["scale"] == pytest.approx(traj["scale"], rel=1e-9)
+        assert row["ate_unaligned"] == pytest.approx(cli["ate_unaligned"], rel=1e-9)
+        assert traj["path_length"] > 0.5  # the synthetic car moves (metres in 3 frames)
+        line = (f"| full MonoPP | {split} | `{drive}` | 4 | {traj['path_length']:.1f} | "
+                f"{traj['scale']:.3f} | {cli['ate_unaligned']['mean']:.4f} | "
+                f"{cli['ate_aligned']['mean']:.4f} | {traj['final_error']:.2f} m |")  # fmt: skip
+        assert line in text, line
+
+
 def test_the_verdict_names_the_model_that_was_trained(runs, tmp_path):
     """A run trained without L_consist is reported as that model, not as the full one."""
     run, _ = runs

@@ -1,4 +1,4 @@
-# The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages, ~10 min of training (2 cores).
+# The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages, ~9 min of training (2 cores).
 # The dataset is generated into data/synthetic at first use and reused afterwards.
 # This file alone is the full model (the study's last row), what `make demo` trains.
 # Run: python -m monopp.train --config configs/synthetic_demo.yaml [--config configs/ablations/no_consist.yaml]
@@ -21,19 +21,16 @@
 #   (scripts/distill_branch.py, README "The teacher and the distillation, measured"): by the
 #   end of stage 2 the teacher's D_pp is worse than the student's depth on its own pixels
 #   here, and at weight 1 its shape overrules L_mono.
-# - epochs 1 / 6 / 1 and the distillation epoch at a tenth of the learning rate: with 1 / 3 / 1
+# - epochs 1 / 4 / 1 and the distillation epoch at a tenth of the learning rate: with 1 / 3 / 1
 #   at the full rate the one distillation epoch moved seed 2's scale from 1.28 to 1.59
 #   (validation), test ratios 1.016 / 0.951 / 1.269 for seeds 0 / 1 / 2; the tenth alone gave
 #   1.045 / 1.020 / 1.037 but left seed 1's structure at AbsRel 0.374; with the fourth
 #   homography epoch 0.953 / 0.953 / 0.999, metric AbsRel 0.205 / 0.245 / 0.186
-#   (docs/experiments.md "The demo's learning-rate schedule"). Two more homography epochs
-#   (1 / 6 / 1, 448 steps) gave seeds 0 / 1 / 2 ratios 0.998 / 0.958 / 0.977 (1 / 4 / 1:
-#   1.051 / 0.967 / 1.038, seed 0 outside 1 +- 0.05) at the same structure (median-scaled
-#   AbsRel 0.172 / 0.183 / 0.187 against 0.180 / 0.179 / 0.192), ~2.5 min more of the demo.
+#   (docs/experiments.md "The demo's learning-rate schedule").
 # - learning rate 4e-4 (the Monodepth2 1e-4 is for ImageNet-initialised encoders): from
 #   scratch in 336 steps even a student trained on the GT depth itself reaches only median-
-#   scaled AbsRel 0.185 at 1e-4 and 0.139 at 4e-4 (3 seeds); here (1 / 4 / 1) seeds 0 / 1 / 2
-#   at 4e-4: ratio 1.051 / 0.967 / 1.038, median-scaled AbsRel 0.180 / 0.179 / 0.192 (1e-4: 0.195 / 0.244
+#   scaled AbsRel 0.185 at 1e-4 and 0.139 at 4e-4 (3 seeds); here seeds 0 / 1 / 2 at 4e-4: ratio
+#   1.051 / 0.967 / 1.038, median-scaled AbsRel 0.180 / 0.179 / 0.192 (1e-4: 0.195 / 0.244
 #   / 0.190); 8e-4 collapsed seed 1 to the minimum depth (docs/experiments.md "The demo's
 #   learning rate, and what 336 steps allow").
 data:
@@ -70,14 +67,14 @@ loss:
 optim:
   batch_size: 4
   learning_rate: 4.0e-4      # from scratch (see the header)
-  lr_milestones: [7]         # x0.1 for the distillation epoch (see the header)
+  lr_milestones: [5]         # x0.1 for the distillation epoch (see the header)
 
 schedule:                    # the paper's 5 / 15 / 5, shortened (stage 2 the longest)
   warmup:
     epochs: 1
     homo: 10.0
   homography:
-    epochs: 6
+    epochs: 4
     homo: 10.0
   distill:
     epochs: 1

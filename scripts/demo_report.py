@@ -699,9 +699,9 @@ def write_report(args, run: Path, checkpoint: Path) -> Path:
         ckpt = checkpoint if path == run else path / "checkpoints" / "last.pt"
         if ckpt.is_file():
             print(f"{PROG}: the pose net of {ckpt} on the validation and test drives")
-            try:
+            try:  # CheckpointError and SplitError are ValueErrors
                 poses.append((label, pose_on_drives(ckpt)))
-            except (DataError, OSError, ValueError) as error:  # + Checkpoint-, SplitError
+            except (DataError, OSError, ValueError) as error:
                 raise ReportError(f"the pose of {ckpt} on its drives: {error}") from None
     (out / "pose.json").write_text(
         json.dumps({label: rows for label, rows in poses}, indent=2) + "\n"

@@ -119,7 +119,7 @@ def test_report_with_the_claim_the_tables_and_the_frames(runs, tmp_path, capsys)
     assert "Skipped: no KITTI frames under" in text
 
 
-def test_the_pose_of_each_unseen_drive_is_the_pose_evaluation_s(runs, tmp_path):
+def test_the_pose_rows_are_the_pose_evaluation_of_each_unseen_drive(runs, tmp_path):
     """The report's pose rows are `monopp.evaluate --pose`'s numbers for each drive."""
     run, control = runs
     argv = ["--run", str(run), "--control", str(control), "--frames", "1"]
@@ -142,7 +142,10 @@ def test_the_pose_of_each_unseen_drive_is_the_pose_evaluation_s(runs, tmp_path):
         traj = cli["trajectory"]
         assert row["trajectory"]["scale"] == pytest.approx(traj["scale"], rel=1e-9)
         assert row["ate_unaligned"] == pytest.approx(cli["ate_unaligned"], rel=1e-9)
-        assert traj["path_length"] > 0.5  # the synthetic car moves (metres in 3 frames)
+        # The GT side by hand: the path through the camera centres of the drive's poses.txt.
+        rows = np.loadtxt(Path(cfg.data.data_path) / drive / "poses.txt").reshape(-1, 3, 4)
+        path = np.linalg.norm(np.diff(rows[:, :, 3], axis=0), axis=1).sum()
+        assert path > 0.5 and traj["path_length"] == pytest.approx(path, rel=1e-6)
         line = (f"| full MonoPP | {split} | `{drive}` | 4 | {traj['path_length']:.1f} | "
                 f"{traj['scale']:.3f} | {cli['ate_unaligned']['mean']:.4f} | "
                 f"{cli['ate_aligned']['mean']:.4f} | {traj['final_error']:.2f} m |")  # fmt: skip

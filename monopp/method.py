@@ -395,6 +395,10 @@ class MonoPP(nn.Module):
             *([self.road_roll] if self.road_roll is not None else []),
         ]
 
+    def road_parameters(self) -> list[nn.Parameter]:
+        """The learned road-normal angles (part of ``student_parameters``; may be empty)."""
+        return [p for p in (self.road_angles, self.road_roll) if p is not None]
+
     def teacher_parameters(self) -> list[nn.Parameter]:
         """The teacher's own parameters (warping encoder + flowscale decoder)."""
         if not self.has_teacher:

@@ -281,10 +281,27 @@ class Trainer:
         return [p for p in params if p.requires_grad]
 
     def _make_optimizer(self) -> torch.optim.Optimizer:
+        """Adam over the trainable parameters: the networks, then the road angles (if any).
+
+        Each group carries its ``lr_factor``; its rate is ``_lr_at(epoch) * lr_factor``.
+        """
         o = self.cfg.optim
-        return torch.optim.Adam(
-            self._trainable(), lr=self._lr_at(self.epoch), weight_decay=o.weight_decay
-        )
+        params = self._trainable()
+        road = {id(p) for p in self.model.road_parameters()}
+        groups = [{"params": [p for p in params if id(p) not in road], "lr_factor": 1.0}]
+        angles = [p for p in params if id(p) in road]
+        if angles:
+            groups.append({"params": angles, "lr_factor": o.road_angle_lr_factor})
+        base = self._lr_at(self.epoch)
+        for group in groups:
+            group["lr"] = base * group["lr_factor"]
+        return torch.optim.Adam(groups, weight_decay=o.weight_decay)
+
+    def _set_lr(self, epoch: int) -> None:
+        """Every group's learning rate at ``epoch`` (the schedule times its factor)."""
+        base = self._lr_at(epoch)
+        for group in self.optimizer.param_groups:
+            group["lr"] = base * group.get("lr_factor", 1.0)
 
     def _lr_at(self, epoch: int) -> float:
         o = self.cfg.optim
@@ -471,8 +488,7 @@ class Trainer:
             if cfg.train.max_steps and self.step >= cfg.train.max_steps:
                 break  # resumed at the step limit: nothing left to do
             self._enter_stage(self.epoch)
-            for group in self.optimizer.param_groups:
-                group["lr"] = self._lr_at(self.epoch)
+            self._set_lr(self.epoch)
             self.sampler.set_epoch(self.epoch, skip=self.epoch_step * cfg.optim.batch_size)
             if self._train_loader is None:
                 self._train_loader = self._loader(self.train_set, self.sampler)
@@ -715,7 +731,14 @@ class Trainer:
             self.model.freeze_teacher()
         self.model.load_state_dict(state["model"])
         self.optimizer = self._make_optimizer()
-        self.optimizer.load_state_dict(state["optimizer"])
+        try:
+            self.optimizer.load_state_dict(state["optimizer"])
+        except ValueError as err:  # e.g. a checkpoint from before the road angles' own group
+            raise TrainingError(
+                f"checkpoint '{path}': its optimiser state does not fit this run's parameter "
+                f"groups ({len(self.optimizer.param_groups)}: the networks"
+                f"{', the road angles' if len(self.optimizer.param_groups) > 1 else ''}): {err}"
+            ) from err
         if state.get("scaler"):
             self.scaler.load_state_dict(state["scaler"])
         self.ddp = self._wrap()

@@ -376,6 +376,11 @@ class OptimConfig:
         keep_state_at_freeze: At the teacher freeze the optimiser is rebuilt over the
             networks that still train; True carries their Adam moments over (False: they
             start afresh, whose first steps are about ``learning_rate`` in every weight).
+        road_angle_lr_factor: The learned road normal's angles (``model.road_normal``
+            learned: pitch and roll; motion: roll) train at ``learning_rate`` times this
+            (> 0). They are two radians among millions of weights: at factor 1 Adam moves
+            them ~0.02 deg a step, and on a real clip the pitch was still rising when the
+            learning rate decayed (README "Real video").
     """
 
     batch_size: int = 12
@@ -385,6 +390,7 @@ class OptimConfig:
     lr_gamma: float = 0.1
     grad_clip: float = 0.0
     keep_state_at_freeze: bool = False
+    road_angle_lr_factor: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -137,6 +137,8 @@ def _validate(cfg: Config, rejected: Iterable[str] = ()) -> list[ConfigProblem]:
           sorted(set(o.lr_milestones)), "optim.lr_milestones", "increasing epochs >= 0")
     in_range("optim.lr_gamma", 0, 1, "(]")
     check(o.grad_clip >= 0, "optim.grad_clip", "0 (off) or a positive gradient norm")
+    check(o.road_angle_lr_factor > 0, "optim.road_angle_lr_factor",
+          "a positive factor of the learning rate")
 
     check(0 <= t.seed < 2**32, "train.seed", "a seed in [0, 2**32)")
     check(t.log_every_steps >= 1, "train.log_every_steps", "an interval of at least 1 step")

@@ -38,7 +38,8 @@ def _first_step(trainer: Trainer, params: list[torch.nn.Parameter]):
     before = [p.detach().clone() for p in params]
     data = trainer.train_set
     assert not trainer.train_step(collate([data[0], data[1]])).skipped
-    moved = torch.cat([(p.detach() - b).abs().flatten() for p, b in zip(params, before)])
+    pairs = zip(params, before, strict=True)
+    moved = torch.cat([(p.detach() - b).abs().flatten() for p, b in pairs])
     g = torch.cat([p.grad.abs().flatten() for p in params]).double()
     return moved.double(), g / (g + 1e-8)  # m_hat / (sqrt(v_hat) + eps) at step 1
 

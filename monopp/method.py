@@ -530,6 +530,17 @@ class MonoPP(nn.Module):
         # 2. road homographies and the homography-warped sources
         homographies = {o: homography(K, road_poses[o], normal, height) for o in offsets}
         warped_h = {o: warp_with_homography(batch.sources[o], homographies[o]) for o in offsets}
+        # loss.road_normal_grad "homo": a learned normal is trained by L_homo alone; the
+        # teacher (its warped inputs, gamma, D_pp, L_res, M_static) reads it as a constant
+        teacher_batch, homographies_t, warped_t = batch, homographies, warped_h
+        if cfg_l.road_normal_grad == "homo" and normal.requires_grad:
+            teacher_batch = dataclasses.replace(batch, normal=normal.detach())
+            homographies_t = {
+                o: homography(K, road_poses[o], teacher_batch.normal, height) for o in offsets
+            }
+            warped_t = {
+                o: warp_with_homography(batch.sources[o], homographies_t[o]) for o in offsets
+            }
 
         # 3. student
         with self._networks():
@@ -546,7 +557,9 @@ class MonoPP(nn.Module):
         if use_teacher:
             every_scale = weights["res"] > 0 or weights["pp"] > 0
             geometry = None if every_scale or not self.skip_unused_teacher_geometry else (0,)
-            teacher = self._teacher(batch, feats, poses, homographies, moving, pixels, geometry)
+            teacher = self._teacher(
+                teacher_batch, feats, poses, homographies_t, moving, pixels, geometry
+            )
 
         # 5-6. masks and terms, averaged over scales
         terms = {name: target.new_zeros(()) for name in TERM_NAMES}
@@ -560,7 +573,7 @@ class MonoPP(nn.Module):
         static = None
         if use_teacher and (stage.static_mask or stage.consist > 0 or teacher_depth):
             static, depth_pp_best = self._static_mask(
-                teacher[0], depths[0].detach(), target, warped_h, alpha
+                teacher[0], depths[0].detach(), target, warped_t, alpha
             )
             # Where the teacher has no depth (standstill, epipole, invalid) it cannot call a
             # pixel dynamic: L_mono keeps it; L_consist uses only pixels with a teacher depth.
@@ -615,7 +628,7 @@ class MonoPP(nn.Module):
                 if weights["res"] > 0:
                     synth, valid = [], []
                     for o in offsets:
-                        sampled, inside = sample(warped_h[o][0], pixels + pairs[o].u_res)
+                        sampled, inside = sample(warped_t[o][0], pixels + pairs[o].u_res)
                         synth.append(sampled)
                         valid.append(inside & pairs[o].valid)
                     terms["res"] = (

@@ -78,3 +78,39 @@ def test_a_given_normal_has_one_group():
 def test_a_factor_that_is_not_positive_is_refused():
     with pytest.raises(ConfigError, match="optim.road_angle_lr_factor"):
         load_config([TINY_CONFIG], ["optim.road_angle_lr_factor=0"])
+
+
+def _angle_grads(mode: str, stage) -> tuple[torch.Tensor, torch.Tensor]:
+    """(the angles' gradient, the pose head's) of ``stage``'s loss under road_normal_grad."""
+    from synthetic_samples import scene_sample
+
+    from monopp.method import MonoPP
+
+    cfg = load_config([TINY_CONFIG], [
+        "model.num_scales=1", "model.road_normal=learned", "loss.flat.prior_fallback=1",
+        f"loss.road_normal_grad={mode}",
+    ])
+    torch.manual_seed(0)
+    model = MonoPP(cfg)
+    with torch.no_grad():
+        model.road_angles.fill_(0.01)  # off level: the normal is a real input everywhere
+    model(collate([scene_sample(0), scene_sample(1)]), stage).loss.backward()
+    head = model.pose_net.decoder[-1]
+    grad = model.road_angles.grad
+    return (torch.zeros(2) if grad is None else grad.clone()), head.weight.grad.clone()
+
+
+def test_road_normal_grad_homo_leaves_the_normal_to_l_homo():
+    from monopp.config import StageConfig
+
+    teacher_only = StageConfig(mono=1.0, res=1.0, pp=1.0, homo=0.0)
+    all_angles, all_pose = _angle_grads("all", teacher_only)
+    assert all_angles.abs().min() > 0  # the teacher's terms train the normal ...
+    angles, pose = _angle_grads("homo", teacher_only)
+    assert angles.abs().max() == 0  # ... unless only L_homo may
+    # the rest of the graph is the same: the pose head's gradient does not change
+    assert torch.allclose(pose, all_pose, rtol=1e-5, atol=1e-9)
+    road_only = StageConfig(mono=0.0, homo=1.0)
+    homo_angles = _angle_grads("homo", road_only)[0]
+    assert homo_angles.abs().min() > 0
+    assert torch.equal(homo_angles, _angle_grads("all", road_only)[0])

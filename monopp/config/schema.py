@@ -265,6 +265,11 @@ class LossConfig:
         homo_pose_grad: What the road homography's loss and warps train in the pose: "full"
             (rotation and translation, the paper) or "translation" (the rotation is left to
             L_mono; on a turning clip L_homo from a zero pose prefers no rotation at all).
+        road_normal_grad: What trains a learned road normal (``model.road_normal`` learned's
+            angles, motion's roll): "all" (every term that reads the normal: L_homo, and the
+            teacher's homography-warped inputs, gamma and D_pp through L_res / L_pp) or
+            "homo" (L_homo alone: the road's own alignment; the teacher sees the normal as a
+            constant). No effect with a given normal.
         static_delta: Relative depth disagreement below which a pixel is static (M_static) (> 0).
         min_translation: Pose translation in metres below which a pair contributes nothing to
             the teacher losses (>= 0).
@@ -286,6 +291,7 @@ class LossConfig:
     cert_flow_px: float = 0.5
     cert_delta: float = 0.2
     homo_pose_grad: Literal["full", "translation"] = "full"
+    road_normal_grad: Literal["all", "homo"] = "all"
     static_delta: float = 0.2
     min_translation: float = 0.1
     flat: FlatMaskConfig = field(default_factory=FlatMaskConfig)

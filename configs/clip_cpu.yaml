@@ -43,20 +43,22 @@ loss:
 optim:
   batch_size: 4
   learning_rate: 3.0e-4
-  lr_milestones: [20]        # x0.1 for the distillation stage: at the full rate its rebuilt
+  lr_milestones: [25]        # x0.1 for the distillation stage: at the full rate its rebuilt
                              # optimiser undid stage 2 on KITTI_sequence_2 (L_homo 0.04 -> 0.13)
 
-schedule:                    # 5 / 15 / 5 proportions; L_homo from the first step
+schedule:                    # 5 / 20 / 5 epochs (24 before: the raw-40 lidar AbsRel 0.244 /
+                             # 0.290 / 0.339 on seeds 0 / 1 / 2, with 30: 0.255 / 0.270 / 0.292);
+                             # L_homo from the first step
   warmup:                    # prior: the pose net's rotation and direction against each
-    epochs: 4                # pair's two-view estimate (SIFT + essential matrix; never the
+    epochs: 5                # pair's two-view estimate (SIFT + essential matrix; never the
     homo: 10.0               # length, which stays L_homo's): without it the from-scratch
     prior: 10.0              # pose net misses the turn of KITTI_sequence_2 (README "Real video")
   homography:
-    epochs: 16
+    epochs: 20
     homo: 10.0
     prior: 10.0
   distill:
-    epochs: 4
+    epochs: 5
     homo: 10.0
     prior: 10.0
 

@@ -391,8 +391,7 @@ class MonoPP(nn.Module):
             *self.mono_encoder.parameters(),
             *self.depth_decoder.parameters(),
             *self.pose_net.parameters(),
-            *([self.road_angles] if self.road_angles is not None else []),
-            *([self.road_roll] if self.road_roll is not None else []),
+            *self.road_parameters(),
         ]
 
     def road_parameters(self) -> list[nn.Parameter]:

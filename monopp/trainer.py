@@ -292,15 +292,14 @@ class Trainer:
         angles = [p for p in params if id(p) in road]
         if angles:
             groups.append({"params": angles, "lr_factor": o.road_angle_lr_factor})
-        base = self._lr_at(self.epoch)
-        for group in groups:
-            group["lr"] = base * group["lr_factor"]
-        return torch.optim.Adam(groups, weight_decay=o.weight_decay)
+        optimizer = torch.optim.Adam(groups, weight_decay=o.weight_decay)
+        self._set_lr(self.epoch, optimizer)
+        return optimizer
 
-    def _set_lr(self, epoch: int) -> None:
+    def _set_lr(self, epoch: int, optimizer: torch.optim.Optimizer | None = None) -> None:
         """Every group's learning rate at ``epoch`` (the schedule times its factor)."""
         base = self._lr_at(epoch)
-        for group in self.optimizer.param_groups:
+        for group in (optimizer or self.optimizer).param_groups:
             group["lr"] = base * group.get("lr_factor", 1.0)
 
     def _lr_at(self, epoch: int) -> float:

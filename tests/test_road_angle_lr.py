@@ -12,7 +12,7 @@ from synthetic_samples import SceneSamples
 
 from monopp.batch import collate
 from monopp.config import ConfigError, load_config
-from monopp.trainer import Trainer
+from monopp.trainer import Trainer, TrainingError
 
 LR = 1e-4
 
@@ -69,6 +69,17 @@ def test_motion_s_learned_roll_is_in_the_angles_group():
     groups = trainer.optimizer.param_groups
     assert len(groups) == 2 and groups[1]["params"] == [trainer.model.road_roll]
     assert groups[1]["lr"] == pytest.approx(10 * LR)
+
+
+def test_a_checkpoint_with_another_group_layout_is_refused_by_name(tmp_path):
+    trainer = _trainer(10.0)
+    state = trainer.state()
+    groups = state["optimizer"]["param_groups"]
+    merged = {**groups[0], "params": groups[0]["params"] + groups[1]["params"]}
+    state["optimizer"]["param_groups"] = [merged]  # as written before the angles' own group
+    expected = r"old\.pt.*parameter groups \(2: the networks, the road angles\)"
+    with pytest.raises(TrainingError, match=expected):
+        trainer.load(tmp_path / "old.pt", state=state)
 
 
 def test_a_given_normal_has_one_group():

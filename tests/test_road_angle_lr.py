@@ -3,6 +3,8 @@
 Adam's first step moves every parameter with a non-zero gradient by its group's learning
 rate (|m_hat / sqrt(v_hat)| = 1, up to eps): after one step the angles must have moved by the
 factor times what a network weight moved, and the milestones must scale both groups alike.
+Also: a checkpoint with another group layout is refused by name, and loss.road_normal_grad
+"homo" leaves a learned normal to L_homo alone.
 """
 
 import pytest

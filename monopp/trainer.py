@@ -283,7 +283,8 @@ class Trainer:
     def _make_optimizer(self) -> torch.optim.Optimizer:
         """Adam over the trainable parameters: the networks, then the road angles (if any).
 
-        Each group carries its ``lr_factor``; its rate is ``_lr_at(epoch) * lr_factor``.
+        Each group carries its ``lr_factor``; its rate is ``_lr_at(epoch) * lr_factor``
+        (times the warm-up's ramp while ``self.step < optim.warmup_steps``).
         """
         o = self.cfg.optim
         params = self._trainable()
@@ -297,10 +298,15 @@ class Trainer:
         return optimizer
 
     def _set_lr(self, epoch: int, optimizer: torch.optim.Optimizer | None = None) -> None:
-        """Every group's learning rate at ``epoch`` (the schedule times its factor)."""
-        base = self._lr_at(epoch)
+        """Every group's learning rate for the next step (the schedule times its factor)."""
+        base = self._lr_at(epoch) * self._warmup_factor()
         for group in (optimizer or self.optimizer).param_groups:
             group["lr"] = base * group.get("lr_factor", 1.0)
+
+    def _warmup_factor(self) -> float:
+        """The ramp of ``optim.warmup_steps`` for the step about to be taken (1 after it)."""
+        n = self.cfg.optim.warmup_steps
+        return min(1.0, (self.step + 1) / n) if n else 1.0
 
     def _lr_at(self, epoch: int) -> float:
         o = self.cfg.optim
@@ -436,6 +442,8 @@ class Trainer:
                 )
             return StepResult(float("nan"), terms, self.stage_name, True, bad, moving_fraction)
         self.nonfinite_in_a_row = 0
+        if self.step < self.cfg.optim.warmup_steps:  # the ramp changes the rate every step
+            self._set_lr(self.epoch)
         self.scaler.step(self.optimizer)
         self.scaler.update()
         self.step += 1

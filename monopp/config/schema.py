@@ -387,6 +387,12 @@ class OptimConfig:
             (> 0). They are two radians among millions of weights: at factor 1 Adam moves
             them ~0.02 deg a step, and on a real clip the pitch was still rising when the
             learning rate decayed (README "Real video").
+        warmup_steps: The rate rises linearly over the run's first this many optimiser steps
+            (step k, 0-based, trains at ``(k + 1) / warmup_steps`` of the scheduled rate;
+            0 = off). Adam's first steps move every weight by about the rate whatever its
+            gradient; from scratch at a high rate that can throw the depth head's logits to
+            where the sigmoid saturates (README "The demo"). Counted in steps over the whole
+            run, not restarted at the teacher freeze.
     """
 
     batch_size: int = 12
@@ -397,6 +403,7 @@ class OptimConfig:
     grad_clip: float = 0.0
     keep_state_at_freeze: bool = False
     road_angle_lr_factor: float = 1.0
+    warmup_steps: int = 0
 
 
 @dataclass(frozen=True)

@@ -391,8 +391,8 @@ class OptimConfig:
             (step k, 0-based, trains at ``(k + 1) / warmup_steps`` of the scheduled rate;
             0 = off). Adam's first steps move every weight by about the rate whatever its
             gradient; from scratch at a high rate that can throw the depth head's logits to
-            where the sigmoid saturates (README "The demo"). Counted in steps over the whole
-            run, not restarted at the teacher freeze.
+            where the sigmoid saturates (README "A depth head that saturated"). Counted in
+            steps over the whole run, not restarted at the teacher freeze.
     """
 
     batch_size: int = 12

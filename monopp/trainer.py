@@ -37,6 +37,7 @@ from monopp.config import (
     dump_yaml,
 )
 from monopp.data.loader import EightBitImages
+from monopp.deploy.paths import cpu_has_bf16
 from monopp.evaluation.metrics import METRIC_NAMES, compute_depth_metrics
 from monopp.method import TERM_NAMES, MonoPP
 from monopp.schedule import stage_at
@@ -217,6 +218,20 @@ def _resolve_device(name: str) -> torch.device:
     return torch.device("cpu")
 
 
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """The autocast precision a run uses: ``train.precision``, with "auto" decided here.
+
+    "auto" is bf16 where ``device`` computes bfloat16 natively (a CUDA GPU that supports it;
+    a CPU with AVX512-BF16 or AMX, :func:`monopp.deploy.paths.cpu_has_bf16`) and fp32
+    elsewhere: without bf16 units oneDNN emulates it, several times slower than float32.
+    """
+    if precision != "auto":
+        return precision
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    return "bf16" if cpu_has_bf16() else "fp32"
+
+
 class Trainer:
     """Trains MonoPP on a dataset of :class:`monopp.batch.Sample`.
 
@@ -244,6 +259,8 @@ class Trainer:
             torch.backends.cudnn.benchmark = True
         if self.dist.enabled and self.device.type == "cuda":
             self.device = torch.device("cuda", self.dist.local_rank)
+        # the precision this run trains in ("auto" resolved for this device)
+        self.precision = resolve_precision(cfg.train.precision, self.device)
         seed_everything(cfg.train.seed)
         self.model = MonoPP(cfg).to(self.device)
         if self.channels_last:
@@ -263,7 +280,7 @@ class Trainer:
         # lines this run has written to train_log.jsonl / epochs.jsonl (what a resume keeps)
         self.log_lines = {"train_log.jsonl": 0, "epochs.jsonl": 0}
         self.optimizer = self._make_optimizer()
-        fp16 = cfg.train.precision == "fp16" and self.device.type == "cuda"
+        fp16 = self.precision == "fp16" and self.device.type == "cuda"
         self.scaler = torch.amp.GradScaler(self.device.type, enabled=fp16)
         self.ddp = self._wrap()
         self._writer = None
@@ -370,12 +387,12 @@ class Trainer:
         """Whether the networks run in channels-last memory (``train.memory_format``)."""
         fmt = self.cfg.train.memory_format
         if fmt == "auto":
-            return self.device.type == "cuda" and self.cfg.train.precision != "fp32"
+            return self.precision != "fp32"
         return fmt == "channels_last"
 
     # ------------------------------------------------------------------ one step
     def _autocast(self):
-        precision = self.cfg.train.precision
+        precision = self.precision
         if precision == "fp32":
             return torch.autocast(self.device.type, enabled=False)
         if precision == "fp16" and self.device.type != "cuda":
@@ -475,6 +492,13 @@ class Trainer:
             )
         if self.main:
             self._open_logs()
+            if cfg.train.precision == "auto":
+                why = "natively" if self.precision == "bf16" else "not natively: float32"
+                self._print(
+                    f"train.precision auto: {self.precision} (the {self.device.type} computes "
+                    f"bfloat16 {why}), {'channels-last' if self.channels_last else 'contiguous'} "
+                    "memory"
+                )
             every = cfg.train.val_every_epochs
             if self.val_set is None or not every:
                 self._print("no validation (no val split, or train.val_every_epochs 0): no best.pt")

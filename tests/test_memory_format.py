@@ -1,4 +1,5 @@
-"""train.memory_format: channels-last networks train the same model as contiguous ones."""
+"""train.memory_format and train.precision auto: channels-last networks train the same model
+as contiguous ones; auto picks bf16 only where the CPU computes it natively."""
 
 from pathlib import Path
 
@@ -6,9 +7,10 @@ import pytest
 import torch
 from synthetic_samples import SceneSamples
 
+import monopp.trainer as trainer_module
 from monopp.batch import collate
 from monopp.config import ConfigError, load_config
-from monopp.trainer import Trainer
+from monopp.trainer import Trainer, resolve_precision
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -20,9 +22,9 @@ def config(*overrides):
     )
 
 
-def test_auto_is_contiguous_on_cpu_and_channels_last_is_honoured(tmp_path):
+def test_auto_is_contiguous_in_fp32_and_channels_last_is_honoured(tmp_path):
     auto = Trainer(config(), SceneSamples(n=2), run_dir=tmp_path / "a")
-    assert not auto.channels_last
+    assert auto.precision == "fp32" and not auto.channels_last
     conv = auto.model.mono_encoder.stem[0].weight
     assert conv.is_contiguous()
     cl = Trainer(
@@ -61,3 +63,20 @@ def test_a_channels_last_step_matches_the_contiguous_one(tmp_path, stage_epoch):
     db = torch.cat([(pb[k] - start[k]).flatten() for k in keys])
     assert da.norm() > 0
     assert torch.nn.functional.cosine_similarity(da, db, dim=0) > 0.999
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_precision_auto_is_bf16_only_where_the_cpu_computes_it(tmp_path, monkeypatch, native):
+    # the hardware probe decides; on a CPU without bf16 units auto must stay float32
+    monkeypatch.setattr(trainer_module, "cpu_has_bf16", lambda: native)
+    trainer = Trainer(config("train.precision=auto"), SceneSamples(n=2), run_dir=tmp_path)
+    assert trainer.precision == ("bf16" if native else "fp32")
+    assert trainer.channels_last == native  # memory_format auto follows the precision
+    with trainer._autocast():
+        y = trainer.model.mono_encoder.stem[0](torch.rand(1, 3, 32, 64))
+    assert y.dtype == (torch.bfloat16 if native else torch.float32)
+    # an explicit precision is never changed by the probe
+    assert resolve_precision("fp32", torch.device("cpu")) == "fp32"
+    assert resolve_precision("bf16", torch.device("cpu")) == "bf16"
+    with pytest.raises(ConfigError, match="train.precision"):
+        config("train.precision=half")

@@ -419,11 +419,13 @@ class TrainConfig:
         checkpoint_every_steps: Checkpoint interval in steps (0 = only at epoch ends).
         max_steps: Stop after this many steps (0 = no limit).
         val_every_epochs: Validation interval in epochs (0 = never).
-        precision: Autocast precision: fp32 (off), bf16 (CPU or CUDA) or fp16 (CUDA only,
-            with a gradient scaler).
+        precision: Autocast precision: fp32 (off), bf16 (CPU or CUDA), fp16 (CUDA only,
+            with a gradient scaler) or auto: bf16 where the device computes it natively (a
+            CUDA GPU with bf16; a CPU with AVX512-BF16 or AMX), fp32 elsewhere (an emulated
+            bf16 is several times slower than fp32). The console says what auto chose.
         memory_format: Memory layout of the networks' weights and activations: "auto"
-            (channels_last on CUDA under bf16/fp16, where tensor-core convolutions want it;
-            contiguous otherwise), "contiguous" or "channels_last". The geometry and losses
+            (channels_last under bf16/fp16, where tensor-core and bf16 CPU convolutions want
+            it; contiguous in fp32), "contiguous" or "channels_last". The geometry and losses
             do not depend on it (they read any layout).
         sync_batchnorm: Convert BatchNorm layers to SyncBatchNorm under multi-GPU training.
         ddp_timeout_s: Seconds a distributed collective may wait before the run fails.
@@ -444,7 +446,7 @@ class TrainConfig:
     checkpoint_every_steps: int = 1000
     max_steps: int = 0
     val_every_epochs: int = 1
-    precision: Literal["fp32", "bf16", "fp16"] = "fp32"
+    precision: Literal["fp32", "bf16", "fp16", "auto"] = "fp32"
     memory_format: Literal["auto", "contiguous", "channels_last"] = "auto"
     sync_batchnorm: bool = False
     ddp_timeout_s: int = 600

@@ -30,6 +30,7 @@ from monopp.batch import Batch
 from monopp.config import Config, StageConfig
 from monopp.geometry import (
     camera_rays,
+    epipolar_vector,
     flat_area_mask,
     gamma_to_depth,
     homography,
@@ -43,6 +44,7 @@ from monopp.geometry import (
     warp_with_homography,
 )
 from monopp.geometry.normals import camera_height_ransac, trapezoid_mask
+from monopp.geometry.plane import V_MIN
 from monopp.losses import (
     certainty_mask,
     consistency_loss,
@@ -77,6 +79,7 @@ class TeacherPair:
     gamma: Tensor | None = None  # [B,1,H,W]
     depth_pp: Tensor | None = None  # [B,1,H,W], 0 = invalid
     valid: Tensor | None = None  # [B,1,H,W] bool: gamma valid and the pair moves
+    flow_valid: Tensor | None = None  # [B,1,H,W] bool: |v| >= v_min and the pair moves
     cert: Tensor | None = None  # [B,1,H,W] bool M_cert
 
 
@@ -92,6 +95,11 @@ class StepOutput:
     poses: dict[int, Tensor]
     maps: dict[str, Tensor] = field(default_factory=dict)  # images for TensorBoard (detached)
     moving_fraction: Tensor | float = 0.0  # 0-d tensor: read with the terms, one sync a step
+
+
+def _epipolar_norm(pixels: Tensor, K: Tensor, T_src_tgt: Tensor) -> Tensor:
+    """|v| [B,1,H,W], v = T_z p - (K T)_xy: where the residual flow has a direction."""
+    return epipolar_vector(pixels, K, T_src_tgt).norm(dim=1, keepdim=True)
 
 
 def _upsample(x: Tensor, size: tuple[int, int]) -> Tensor:
@@ -626,10 +634,11 @@ class MonoPP(nn.Module):
                 pairs = teacher[s]
                 if weights["res"] > 0:
                     synth, valid = [], []
+                    by_flow = cfg_l.res_mask == "flow"
                     for o in offsets:
                         sampled, inside = sample(warped_t[o][0], pixels + pairs[o].u_res)
                         synth.append(sampled)
-                        valid.append(inside & pairs[o].valid)
+                        valid.append(inside & (pairs[o].flow_valid if by_flow else pairs[o].valid))
                     terms["res"] = (
                         terms["res"] + residual_loss(target, synth, valid, alpha)[0] / n_scales
                     )
@@ -737,6 +746,7 @@ class MonoPP(nn.Module):
                     gamma, pixels, K, normal, height, return_valid=True
                 )
                 ok = valid & positive & moving[o]
+                flow_ok = _epipolar_norm(pixels, K, poses[o]).ge(V_MIN) & moving[o]
                 depth_pp = torch.where(
                     ok, depth_pp.clamp(self.cfg.model.min_depth, self.cfg.model.max_depth), 0
                 )
@@ -747,8 +757,9 @@ class MonoPP(nn.Module):
                         delta=cfg_l.cert_delta,
                     )  # fmt: skip
                 pairs[o] = TeacherPair(
-                    m=m, u_res=u_res, gamma=gamma, depth_pp=depth_pp, valid=ok, cert=cert
-                )
+                    m=m, u_res=u_res, gamma=gamma, depth_pp=depth_pp, valid=ok, cert=cert,
+                    flow_valid=flow_ok,
+                )  # fmt: skip
             out.append(pairs)
         return out
 

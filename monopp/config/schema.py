@@ -248,6 +248,12 @@ class LossConfig:
         pp_automask: Which auto-mask masks L_pp: "student" (the student's M_auto of L_mono)
             or "teacher" (D_pp's own reprojection against the unwarped sources, the paper
             appendix's reading). "student" measured better (docs/masks.md).
+        res_mask: Which pixels L_res reads: "depth" (the flow implies a valid D_pp: |v| >=
+            v_min, 1 + S > 0, D_pp > 0) or "flow" (the flow is defined: |v| >= v_min, the
+            pair moving, the sample inside; the paper's L_res over every pixel). Under "depth"
+            a pixel whose flow leaves the valid range gets no gradient back, and a flow head
+            pushed there everywhere in its first steps never recovers (README "The teacher
+            and the distillation, measured").
         consist_static_mask: Restrict L_consist to M_static pixels (False: every pixel with a
             teacher depth, the paper's "L_consist without M_static").
         consist_form: How L_consist normalises the two depths: "mean" (each by its masked
@@ -283,6 +289,7 @@ class LossConfig:
     mono_out_of_view: Literal["border", "mask"] = "border"
     certainty_mask: bool = True
     pp_automask: Literal["student", "teacher"] = "student"
+    res_mask: Literal["depth", "flow"] = "depth"
     consist_static_mask: bool = True
     consist_form: Literal["mean", "log_median"] = "mean"
     disp_smoothness: float = 1e-3

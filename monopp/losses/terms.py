@@ -96,7 +96,8 @@ def residual_loss(
     Args:
         target: [B,3,H,W].
         synthesized: per pair, [B,3,H,W] the warped source I_w sampled at p + u_res.
-        valid: per pair, [B,1,H,W] bool (sample inside, gamma valid, pair moving).
+        valid: per pair, [B,1,H,W] bool (sample inside, pair moving, and gamma valid or, with
+            loss.res_mask "flow", only the flow defined).
         alpha: SSIM weight.
 
     Returns:

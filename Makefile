@@ -36,6 +36,9 @@ lint: $(STAMP)
 # L_homo, and write runs/demo/report.md (with real KITTI frames when ../shared/data has them).
 # The demo model is the full MonoPP (configs/synthetic_demo.yaml alone), with L_consist at
 # weight 0.1: at weight 1 it moved the student's scale in this budget (README "The demo").
+# The control keeps the earlier 1 / 4 / 1 epochs (336 steps): it stops training in its first
+# steps at any length (its pose leaves every sample out of view), and 784 steps of it would
+# cost ~3 of the demo's 20 minutes.
 # Each line below is a command to copy; DEMO_START times the whole demo, install included.
 DEMO_START := $(shell date +%s)
 DEMO_EVAL  := --split synthetic --data-path data/synthetic --scaling both
@@ -43,7 +46,7 @@ DEMO_EVAL  := --split synthetic --data-path data/synthetic --scaling both
 demo: $(STAMP)
 	$(PY) -m monopp.train --config configs/synthetic_demo.yaml --run-dir runs/demo --overwrite
 	$(PY) -m monopp.evaluate --checkpoint runs/demo/checkpoints/last.pt $(DEMO_EVAL) --output runs/demo
-	$(PY) -m monopp.train --config configs/synthetic_demo.yaml --config configs/ablations/no_teacher.yaml --run-dir runs/demo_control --overwrite
+	$(PY) -m monopp.train --config configs/synthetic_demo.yaml --config configs/ablations/no_teacher.yaml --run-dir runs/demo_control --overwrite schedule.homography.epochs=4 'optim.lr_milestones=[5]'
 	$(PY) -m monopp.evaluate --checkpoint runs/demo_control/checkpoints/last.pt $(DEMO_EVAL) --output runs/demo_control
 	$(PY) scripts/demo_report.py --run runs/demo --control runs/demo_control --frames 3 --kitti ../shared/data --started-at $(DEMO_START)
 

@@ -1,10 +1,11 @@
-# The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages, ~9 min of training (2 cores).
+# The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages, ~11 min of training
+# (2 cores with native bf16; about 1.25x that in float32 where the CPU has no bf16 units).
 # The dataset is generated into data/synthetic at first use and reused afterwards.
 # This file alone is the full model (the study's last row), what `make demo` trains.
 # Run: python -m monopp.train --config configs/synthetic_demo.yaml [--config configs/ablations/no_consist.yaml]
 #
 # What differs from the paper's KITTI recipe, and why (measured, see README "The demo"):
-# the budget is ~300 steps instead of ~80k, from scratch instead of ImageNet weights.
+# the budget is 784 steps instead of ~80k, from scratch instead of ImageNet weights.
 # - loss.flat.prior_fallback: an untrained student's depth has no road structure, so the
 #   normal test finds no road pixel; the trapezoid prior stands in until it does.
 # - L_homo from the first step, weight 10: with L_mono alone the from-scratch pose net
@@ -33,6 +34,13 @@
 #   1.051 / 0.967 / 1.038, median-scaled AbsRel 0.180 / 0.179 / 0.192 (1e-4: 0.195 / 0.244
 #   / 0.190); 8e-4 collapsed seed 1 to the minimum depth (docs/experiments.md "The demo's
 #   learning rate, and what 336 steps allow").
+# - epochs 1 / 12 / 1 (784 steps) under train.precision auto (bf16 autocast in channels-last
+#   memory where the CPU has AVX512-BF16 / AMX, float32 elsewhere): at 1 / 4 / 1 (336 steps,
+#   float32) seeds 0 / 1 / 2 reached median-scaled AbsRel 0.180 / 0.179 / 0.192; at 784 steps
+#   in bf16 0.165 / 0.170 / 0.143, d1 0.797 / 0.813 / 0.823, ratio 1.008 / 0.998 / 0.965
+#   (one thread each; docs/experiments.md "The demo at 784 steps in bfloat16"). On the
+#   AVX512-BF16 EPYC a stage-2 step took 0.79 s in bf16 against 0.97 s in float32 (2 threads,
+#   the same session): the margin that keeps 784 steps inside the demo's 20 minutes there.
 data:
   dataset: synthetic
   data_path: data/synthetic
@@ -67,14 +75,14 @@ loss:
 optim:
   batch_size: 4
   learning_rate: 4.0e-4      # from scratch (see the header)
-  lr_milestones: [5]         # x0.1 for the distillation epoch (see the header)
+  lr_milestones: [13]        # x0.1 for the distillation epoch (see the header)
 
 schedule:                    # the paper's 5 / 15 / 5, shortened (stage 2 the longest)
   warmup:
     epochs: 1
     homo: 10.0
   homography:
-    epochs: 4
+    epochs: 12
     homo: 10.0
   distill:
     epochs: 1
@@ -86,3 +94,4 @@ train:
   log_every_steps: 10
   image_log_every_steps: 100
   checkpoint_every_steps: 200
+  precision: auto            # bf16 where the CPU computes it natively (see the header)

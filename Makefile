@@ -36,9 +36,9 @@ lint: $(STAMP)
 # L_homo, and write runs/demo/report.md (with real KITTI frames when ../shared/data has them).
 # The demo model is the full MonoPP (configs/synthetic_demo.yaml alone), with L_consist at
 # weight 0.1: at weight 1 it moved the student's scale in this budget (README "The demo").
-# The control keeps the earlier 1 / 4 / 1 epochs (336 steps): it stops training in its first
-# steps at any length (its pose leaves every sample out of view), and 784 steps of it would
-# cost ~3 of the demo's 20 minutes.
+# The control keeps the earlier 1 / 4 / 1 epochs (336 steps) to fit the 20 minutes: it is
+# the control of the metric claim (no anchor, no scale), not of the structure, so the two
+# runs' AbsRel are not compared at equal steps.
 # Each line below is a command to copy; DEMO_START times the whole demo, install included.
 DEMO_START := $(shell date +%s)
 DEMO_EVAL  := --split synthetic --data-path data/synthetic --scaling both

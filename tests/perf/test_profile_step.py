@@ -37,7 +37,9 @@ def test_the_step_s_kinds_of_work_are_found(profiled):
     base, stage1 = result["steps"]["baseline"], result["steps"]["stage1"]
     assert base["categories"]["convolution bwd"] > base["categories"].get("masks", 0)
     assert stage1["categories"]["masks"] > base["categories"].get("masks", 0)
-    assert stage1["wall_ms"] > base["wall_ms"]
+    # stage 1 runs the teacher's networks and geometry on top of the baseline's work: counted
+    # in ops, not in wall time (a step's wall time on a shared machine can swing 3x)
+    assert stage1["ops"] > 1.5 * base["ops"]
 
 
 def test_labelled_regions_are_undone_and_the_op_kinds(profiled):

@@ -79,7 +79,7 @@ class TeacherPair:
     gamma: Tensor | None = None  # [B,1,H,W]
     depth_pp: Tensor | None = None  # [B,1,H,W], 0 = invalid
     valid: Tensor | None = None  # [B,1,H,W] bool: gamma valid and the pair moves
-    flow_valid: Tensor | None = None  # [B,1,H,W] bool: |v| >= v_min and the pair moves
+    flow_valid: Tensor | None = None  # [B,1,H,W] bool: |v| >= v_min, pair moving (res_mask flow)
     cert: Tensor | None = None  # [B,1,H,W] bool M_cert
 
 
@@ -746,7 +746,11 @@ class MonoPP(nn.Module):
                     gamma, pixels, K, normal, height, return_valid=True
                 )
                 ok = valid & positive & moving[o]
-                flow_ok = _epipolar_norm(pixels, K, poses[o]).ge(V_MIN) & moving[o]
+                flow_ok = (  # only loss.res_mask "flow" reads it: no extra work by default
+                    _epipolar_norm(pixels, K, poses[o]).ge(V_MIN) & moving[o]
+                    if cfg_l.res_mask == "flow"
+                    else None
+                )
                 depth_pp = torch.where(
                     ok, depth_pp.clamp(self.cfg.model.min_depth, self.cfg.model.max_depth), 0
                 )

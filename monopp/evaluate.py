@@ -32,6 +32,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from monopp.utils.checkpoint import WEIGHTS_CHOICES, WEIGHTS_HELP
 from monopp.utils.cli import OneLineParser, int_at_least, positive_float
 
 PROG = "monopp.evaluate"
@@ -56,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add = parser.add_argument
     add("--checkpoint", metavar="CKPT", help="monopp checkpoint (optional with --ext-disp)")
+    add("--weights", choices=WEIGHTS_CHOICES, default="auto", help=WEIGHTS_HELP)
     add("--split", choices=SPLITS, help="test split (depth evaluation)")
     add("--data-path", metavar="DIR", help="dataset root (KITTI raw, Cityscapes, synthetic)")
     add(
@@ -158,7 +160,7 @@ def _evaluate_depth(args, device) -> int:
         )
     model = cfg = None
     if args.checkpoint:
-        model, cfg = load_depth_model(args.checkpoint, device)
+        model, cfg = load_depth_model(args.checkpoint, device, args.weights)
     ext_disp = None
     if args.ext_disp:
         import numpy as np
@@ -239,6 +241,8 @@ def _describe_checkpoint(info: dict) -> str:
     it was written at the end of the selected epoch (``epoch`` counts finished epochs).
     """
     where = f"checkpoint after step {info.get('step')}"
+    if info.get("weights") == "ema":
+        where += " (its weight average, optim.ema_decay)"
     selection = info.get("selection")
     if not selection:
         return f"{where}; no validated epoch had been selected as best when it was written"
@@ -256,7 +260,7 @@ def _evaluate_pose(args, device) -> int:
 
     from monopp.evaluation import pose as pe
 
-    net, cfg = pe.load_pose_model(args.checkpoint, device)
+    net, cfg = pe.load_pose_model(args.checkpoint, device, args.weights)
     ext = args.image_ext or cfg.data.image_ext
     frames, gt_poses = pe.read_pose_sequence(args.data_path, args.sequence, ext)
     if len(frames) < args.snippet_length:

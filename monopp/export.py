@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from monopp.utils.checkpoint import CheckpointError
+from monopp.utils.checkpoint import WEIGHTS_CHOICES, WEIGHTS_HELP, CheckpointError
 from monopp.utils.cli import OneLineParser
 
 __all__ = ["ParityError", "check_parity", "export_onnx", "main", "parity_inputs"]
@@ -166,6 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--output monopp.onnx",
     )
     parser.add_argument("--checkpoint", required=True, metavar="CKPT", help="monopp checkpoint")
+    parser.add_argument("--weights", choices=WEIGHTS_CHOICES, default="auto", help=WEIGHTS_HELP)
     parser.add_argument("--output", required=True, metavar="FILE", help="ONNX file to write")
     parser.add_argument(
         "--height", type=int, help="input height, a multiple of 32, >= 64 (default: training size)"
@@ -226,7 +227,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from monopp.deploy.model import load_depth_model
 
     try:
-        model, _ = load_depth_model(args.checkpoint, "cpu")
+        model, _ = load_depth_model(args.checkpoint, "cpu", args.weights)
     except CheckpointError as error:
         _error(error)
         return 2

@@ -33,7 +33,7 @@ import torch
 from monopp.data.images import DataError
 from monopp.deploy.outputs import DEFAULT_COLOUR_RANGE
 from monopp.deploy.paths import INFERENCE_PATHS
-from monopp.utils.checkpoint import CheckpointError
+from monopp.utils.checkpoint import WEIGHTS_CHOICES, WEIGHTS_HELP, CheckpointError
 from monopp.utils.cli import OneLineParser
 from monopp.utils.pointcloud import DEFAULT_MAX_RANGE
 
@@ -64,6 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
         "drive.mp4 --every 5 --intrinsics camera.yaml --ply --output out/drive",
     )
     parser.add_argument("--checkpoint", required=True, metavar="CKPT", help="monopp checkpoint")
+    parser.add_argument("--weights", choices=WEIGHTS_CHOICES, default="auto", help=WEIGHTS_HELP)
     parser.add_argument(
         "--input", required=True, metavar="PATH", help="an image, a folder of images or a video"
     )
@@ -213,7 +214,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             camera = None
         with open_frames(args.input, args.every) as frames:
-            model, cfg = load_depth_model(args.checkpoint, device)
+            model, cfg = load_depth_model(args.checkpoint, device, args.weights)
             runner, tried = select_path(model, args.path)
             choice = choose_camera(
                 camera, file_values, model.training_camera, cfg.data,

@@ -12,6 +12,7 @@ and the same losses as an uninterrupted run (on CPU with the same seed).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
@@ -48,6 +49,7 @@ from monopp.utils.checkpoint import (
     save_checkpoint,
 )
 from monopp.utils.distributed import DistInfo, all_reduce_sum, any_rank
+from monopp.utils.ema import WeightAverage
 from monopp.utils.seed import (
     host_rng_state,
     item_seed,
@@ -267,6 +269,9 @@ class Trainer:
             self.model = self.model.to(memory_format=torch.channels_last)
         if self.dist.enabled and cfg.train.sync_batchnorm and self.device.type == "cuda":
             self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
+        # the shadow average of the shipped networks (optim.ema_decay; None = off)
+        decay = cfg.optim.ema_decay
+        self.ema = WeightAverage(self.model, decay) if decay > 0 else None
         self.train_set, self.val_set = train_set, val_set
         self.run_dir = Path(run_dir) if run_dir is not None else None
         self.epoch = 0  # the epoch being trained (0-based)
@@ -463,6 +468,8 @@ class Trainer:
             self._set_lr(self.epoch)
         self.scaler.step(self.optimizer)
         self.scaler.update()
+        if self.ema is not None:
+            self.ema.update()
         self.step += 1
         self._last_maps = (batch, out) if self._wants_images() else None
         return StepResult(loss, terms, self.stage_name, False, [], moving_fraction)
@@ -585,9 +592,15 @@ class Trainer:
         Every value is a mean over this job's validation samples. The reduction is one
         fixed-length (sum, count) tensor per key on the training device, all-reduced on every
         rank, also on a rank whose share of the data has no sources or no GT (or no sample):
-        the ranks call the same collectives and get the same result.
+        the ranks call the same collectives and get the same result. With
+        ``optim.ema_decay`` the student and the pose net run with the weight average (what
+        best.pt and evaluation ship), the trained weights coming back after.
         """
         assert self.val_set is not None
+        with self.ema.swapped_in() if self.ema is not None else contextlib.nullcontext():
+            return self._validate()
+
+    def _validate(self) -> dict[str, float]:
         self.model.eval()
         sampler = EpochSampler(
             len(self.val_set), self.cfg.train.seed, False, self.dist.rank, self.dist.world_size
@@ -706,6 +719,8 @@ class Trainer:
             "teacher_frozen": self.model.teacher_frozen,
             "optimizer": self.optimizer.state_dict(),
             "scaler": self.scaler.state_dict(),
+            # the weight average (optim.ema_decay): what evaluation reads, None when off
+            "ema": self.ema.state_dict() if self.ema is not None else None,
             "epoch": self.epoch,
             "epoch_step": self.epoch_step,
             "step": self.step,
@@ -772,6 +787,11 @@ class Trainer:
             ) from err
         if state.get("scaler"):
             self.scaler.load_state_dict(state["scaler"])
+        if self.ema is not None:
+            if state.get("ema"):
+                self.ema.load_state_dict(state["ema"])
+            else:  # a checkpoint without an average: it starts from the loaded weights
+                self.ema = WeightAverage(self.model, self.cfg.optim.ema_decay)
         self.ddp = self._wrap()
         self.epoch, self.epoch_step, self.step = state["epoch"], state["epoch_step"], state["step"]
         self.stage_name = state["stage"]

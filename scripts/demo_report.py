@@ -146,11 +146,13 @@ def load_monopp(path: Path):
     """The whole MonoPP model of a checkpoint (student, pose net, frozen teacher), eval mode."""
     from monopp.config import config_from_dict
     from monopp.method import MonoPP
-    from monopp.utils.checkpoint import CheckpointError, load_checkpoint
+    from monopp.utils.checkpoint import CheckpointError, checkpoint_weights, load_checkpoint
 
     try:
         state = load_checkpoint(path)
         cfg = config_from_dict(state["config"])
+        # the weights evaluate / infer read: the weight average where the run kept one
+        weights, _ = checkpoint_weights(state, path)
     except (CheckpointError, KeyError, ValueError) as error:
         raise ReportError(f"checkpoint {path}: {error}") from None
     # The weights come from the checkpoint: never fetch pretrained ones to build the nets.
@@ -159,7 +161,7 @@ def load_monopp(path: Path):
     if state.get("teacher_frozen"):
         model.freeze_teacher()
     try:
-        model.load_state_dict(state["model"])
+        model.load_state_dict(weights)
     except (KeyError, RuntimeError) as error:  # weights of another config
         first = str(error).strip().splitlines()[-1].strip()
         raise ReportError(f"checkpoint {path} does not match its own config: {first}") from None

@@ -400,6 +400,13 @@ class OptimConfig:
             gradient; from scratch at a high rate that can throw the depth head's logits to
             where the sigmoid saturates (README "A depth head that saturated"). Counted in
             steps over the whole run, not restarted at the teacher freeze.
+        ema_decay: Keep an exponential moving average of the student's and the pose net's
+            weights (0 = off, else in (0, 1)): after every optimiser step
+            ``ema = d * ema + (1 - d) * w`` with ``d = min(ema_decay, (1 + n) / (10 + n))``
+            after ``n`` updates (the average forgets its first steps quickly). Training itself
+            is unchanged (the average is a shadow copy); validation, ``best.pt``, evaluation,
+            inference and export use the averaged weights (``--weights raw`` for the trained
+            ones); a checkpoint keeps both, so a resume continues exactly.
     """
 
     batch_size: int = 12
@@ -411,6 +418,7 @@ class OptimConfig:
     keep_state_at_freeze: bool = False
     road_angle_lr_factor: float = 1.0
     warmup_steps: int = 0
+    ema_decay: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -140,6 +140,7 @@ def _validate(cfg: Config, rejected: Iterable[str] = ()) -> list[ConfigProblem]:
     check(o.road_angle_lr_factor > 0, "optim.road_angle_lr_factor",
           "a positive factor of the learning rate")
     check(o.warmup_steps >= 0, "optim.warmup_steps", "0 (off) or a number of steps")
+    check(0 <= o.ema_decay < 1, "optim.ema_decay", "0 (off) or a decay in (0, 1), e.g. 0.99")
 
     check(0 <= t.seed < 2**32, "train.seed", "a seed in [0, 2**32)")
     check(t.log_every_steps >= 1, "train.log_every_steps", "an interval of at least 1 step")

@@ -17,7 +17,7 @@ from torch import Tensor, nn
 
 from monopp.config import Config, config_from_dict
 from monopp.networks import DepthDecoder, ResNetEncoder, disp_to_depth
-from monopp.utils.checkpoint import CheckpointError, load_checkpoint
+from monopp.utils.checkpoint import CheckpointError, checkpoint_weights, load_checkpoint
 
 __all__ = ["DepthModel", "load_depth_model"]
 
@@ -66,12 +66,14 @@ class DepthModel(nn.Module):
 
 
 def load_depth_model(
-    path: str | Path, device: str | torch.device = "cpu"
+    path: str | Path, device: str | torch.device = "cpu", weights: str = "auto"
 ) -> tuple[DepthModel, Config]:
     """The student of a monopp checkpoint, in eval mode, and the run's config.
 
-    The model also carries ``checkpoint_info`` (epoch, step, how best.pt was selected) and
-    ``training_camera`` (the camera the checkpoint stores, see
+    ``weights`` (:data:`monopp.utils.checkpoint.WEIGHTS_CHOICES`): ``auto`` takes the run's
+    weight average where it kept one (``optim.ema_decay``), ``ema`` / ``raw`` choose.
+    The model also carries ``checkpoint_info`` (epoch, step, how best.pt was selected, which
+    weights) and ``training_camera`` (the camera the checkpoint stores, see
     :func:`monopp.deploy.camera.training_camera`; None for most datasets).
 
     Raises:
@@ -91,13 +93,12 @@ def load_depth_model(
         cfg.data.width,
         num_scales=m.num_scales,
     )
-    if not isinstance(state.get("model"), dict):
-        raise CheckpointError(f"checkpoint '{path}' holds no model weights")
-    weights = {
-        k: v for k, v in state["model"].items() if k.startswith(("mono_encoder.", "depth_decoder."))
+    tensors, which = checkpoint_weights(state, path, weights)
+    student = {
+        k: v for k, v in tensors.items() if k.startswith(("mono_encoder.", "depth_decoder."))
     }
     try:
-        missing, unexpected = model.load_state_dict(weights, strict=False)
+        missing, unexpected = model.load_state_dict(student, strict=False)
     except RuntimeError as exc:  # tensors of the wrong shape: weights of another config
         first = str(exc).strip().splitlines()[-1].strip()
         raise CheckpointError(
@@ -115,6 +116,7 @@ def load_depth_model(
         "epoch_step": state.get("epoch_step"),
         "step": state.get("step"),
         "selection": state.get("selection"),
+        "weights": which,
     }
     # the camera of a folder-trained checkpoint (monopp.deploy.camera.training_camera), or None
     camera = state.get("camera")

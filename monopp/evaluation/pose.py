@@ -355,15 +355,20 @@ def read_pose_sequence(
     return images, poses
 
 
-def load_pose_model(path: str | Path, device: Any = "cpu") -> tuple[Any, Any]:
+def load_pose_model(
+    path: str | Path, device: Any = "cpu", weights: str = "auto"
+) -> tuple[Any, Any]:
     """The pose net of a monopp checkpoint, in eval mode, and the run's config.
+
+    ``weights``: as :func:`monopp.deploy.model.load_depth_model` (``auto``: the run's weight
+    average where it kept one).
 
     Raises:
         CheckpointError: Unreadable checkpoint or no matching ``pose_net.*`` weights.
     """
     from monopp.config import config_from_dict
     from monopp.networks import PoseNet
-    from monopp.utils.checkpoint import CheckpointError, load_checkpoint
+    from monopp.utils.checkpoint import CheckpointError, checkpoint_weights, load_checkpoint
 
     state = load_checkpoint(path, map_location="cpu")
     try:
@@ -373,8 +378,9 @@ def load_pose_model(path: str | Path, device: Any = "cpu") -> tuple[Any, Any]:
     m = cfg.model
     net = PoseNet(m.pose_encoder_layers, "none", m.pose_translation_scale, m.pose_rotation_scale)
     prefix = "pose_net."
-    weights = {k[len(prefix) :]: v for k, v in state["model"].items() if k.startswith(prefix)}
-    missing, unexpected = net.load_state_dict(weights, strict=False)
+    tensors, _ = checkpoint_weights(state, path, weights)
+    own = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+    missing, unexpected = net.load_state_dict(own, strict=False)
     if missing or unexpected:
         raise CheckpointError(
             f"checkpoint '{path}' has no {cfg.model.pose_encoder_layers}-layer pose net "

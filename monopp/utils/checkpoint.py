@@ -13,6 +13,9 @@ __all__ = [
     "CHECKPOINT_FORMAT",
     "CheckpointError",
     "CheckpointWriteError",
+    "WEIGHTS_CHOICES",
+    "WEIGHTS_HELP",
+    "checkpoint_weights",
     "save_checkpoint",
     "load_checkpoint",
     "link_or_copy",
@@ -20,6 +23,15 @@ __all__ = [
 ]
 
 CHECKPOINT_FORMAT = "monopp-checkpoint-v1"
+
+#: Which weights a checkpoint's reader takes (``--weights``): ``auto`` the weight average
+#: where the run kept one (``optim.ema_decay``) and the trained weights otherwise; ``ema``
+#: the average (an error without one); ``raw`` the trained weights.
+WEIGHTS_CHOICES = ("auto", "ema", "raw")
+WEIGHTS_HELP = (
+    "which weights: auto (default) the run's weight average where it kept one "
+    "(optim.ema_decay), else the trained ones; ema; raw"
+)
 
 
 class CheckpointError(ValueError):
@@ -110,6 +122,35 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
             f"'{path}' is not a monopp checkpoint (no '{CHECKPOINT_FORMAT}' marker)"
         )
     return state
+
+
+def checkpoint_weights(
+    state: dict[str, Any], path: str | Path, weights: str = "auto"
+) -> tuple[dict[str, torch.Tensor], str]:
+    """The network weights of a checkpoint and which they are (``"ema"`` or ``"raw"``).
+
+    The trained weights (``state["model"]``, what a resume continues from) with, for ``ema``
+    (and ``auto`` when the run kept one), the weight average's networks
+    (``state["ema"]["weights"]``, :mod:`monopp.utils.ema`) in place of theirs.
+
+    Raises:
+        CheckpointError: no model weights, an unknown ``weights``, or ``ema`` asked of a
+            checkpoint without an average.
+    """
+    if weights not in WEIGHTS_CHOICES:
+        raise CheckpointError(f"weights '{weights}': expected one of {', '.join(WEIGHTS_CHOICES)}")
+    model = state.get("model")
+    if not isinstance(model, dict):
+        raise CheckpointError(f"checkpoint '{path}' holds no model weights")
+    ema = state.get("ema")
+    if weights == "raw" or (weights == "auto" and not ema):
+        return model, "raw"
+    if not ema:
+        raise CheckpointError(
+            f"checkpoint '{path}' holds no weight average (trained with optim.ema_decay 0): "
+            "use --weights raw (or auto)"
+        )
+    return {**model, **ema["weights"]}, "ema"
 
 
 def link_or_copy(source: str | Path, target: str | Path) -> Path:

@@ -194,3 +194,13 @@ def test_asking_for_the_average_of_a_run_without_one_names_the_key(runs, tmp_pat
     assert model.checkpoint_info["weights"] == "raw"
     with pytest.raises(CheckpointError, match="weights 'best'"):
         checkpoint_weights({"model": {}}, path, "best")
+
+
+def test_the_export_cli_refuses_an_average_the_checkpoint_lacks(runs, tmp_path, capsys):
+    from monopp.export import main
+
+    path = runs[0].save(tmp_path / "plain.pt")
+    onnx = tmp_path / "m.onnx"
+    assert main(["--checkpoint", str(path), "--output", str(onnx), "--weights", "ema"]) == 2
+    assert "optim.ema_decay" in capsys.readouterr().err
+    assert not onnx.exists()

@@ -31,21 +31,6 @@ def warm_decay(decay: float, updates: int) -> float:
     return min(decay, (1.0 + updates) / (10.0 + updates))
 
 
-def _multi_avg_fn(decay: float):
-    """AveragedModel's ``multi_avg_fn``: a lerp towards the current weights, integers copied."""
-
-    @torch.no_grad()
-    def update(averaged: list[torch.Tensor], current: list[torch.Tensor], n_averaged) -> None:
-        weight = 1.0 - warm_decay(decay, int(n_averaged))
-        if averaged[0].is_floating_point():
-            torch._foreach_lerp_(averaged, current, weight)
-        else:  # BatchNorm's num_batches_tracked: the count, not an average
-            for a, c in zip(averaged, current, strict=True):
-                a.copy_(c)
-
-    return update
-
-
 class WeightAverage:
     """The EMA of ``model``'s :data:`EMA_NETWORKS` (params and buffers, e.g. BN statistics).
 
@@ -58,18 +43,30 @@ class WeightAverage:
         if not 0.0 < decay < 1.0:
             raise ValueError(f"optim.ema_decay must be in (0, 1), got {decay}")
         self.decay = decay
+        # counted on the host: the decay of each update needs no device sync
+        self._updates = 0
         self.live = nn.ModuleDict({name: getattr(model, name) for name in EMA_NETWORKS})
-        self.average = AveragedModel(self.live, multi_avg_fn=_multi_avg_fn(decay), use_buffers=True)
+        self.average = AveragedModel(self.live, multi_avg_fn=self._lerp, use_buffers=True)
         self.average.requires_grad_(False)
+
+    @torch.no_grad()
+    def _lerp(self, averaged: list[torch.Tensor], current: list[torch.Tensor], _n) -> None:
+        """AveragedModel's ``multi_avg_fn`` (one dtype group): lerp floats, copy counters."""
+        if averaged[0].is_floating_point():
+            torch._foreach_lerp_(averaged, current, 1.0 - warm_decay(self.decay, self._updates))
+        else:  # BatchNorm's num_batches_tracked: the count, not an average
+            for a, c in zip(averaged, current, strict=True):
+                a.copy_(c)
 
     @property
     def updates(self) -> int:
         """Optimiser steps averaged so far."""
-        return int(self.average.n_averaged)
+        return self._updates
 
     def update(self) -> None:
-        """Average the live weights in (after an optimiser step)."""
+        """Average the live weights in (after an optimiser step; the first one copies)."""
         self.average.update_parameters(self.live)
+        self._updates += 1
 
     def weights(self) -> dict[str, torch.Tensor]:
         """The averaged tensors under the model's own state-dict keys (``mono_encoder.*``...)."""
@@ -82,7 +79,8 @@ class WeightAverage:
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         """Restore :meth:`state_dict` (the weights and the update count)."""
         self.average.module.load_state_dict(state["weights"])
-        self.average.n_averaged.fill_(int(state["updates"]))
+        self._updates = int(state["updates"])
+        self.average.n_averaged.fill_(self._updates)
 
     @contextlib.contextmanager
     def swapped_in(self) -> Iterator[None]:

@@ -95,6 +95,9 @@ class StepOutput:
     poses: dict[int, Tensor]
     maps: dict[str, Tensor] = field(default_factory=dict)  # images for TensorBoard (detached)
     moving_fraction: Tensor | float = 0.0  # 0-d tensor: read with the terms, one sync a step
+    # pixels (summed over scales and pairs) that the weighted teacher terms L_res and L_pp
+    # read: 0 on a step where no pair moves or no flow implies a usable D_pp (0-d tensor)
+    teacher_pixels: Tensor | float = 0.0
 
 
 def _epipolar_norm(pixels: Tensor, K: Tensor, T_src_tgt: Tensor) -> Tensor:
@@ -596,6 +599,7 @@ class MonoPP(nn.Module):
             else None
         )
         flats = []
+        teacher_pixels = target.new_zeros(())
         for s, depth_s in enumerate(depths):
             warps = [warp_with_depth(batch.sources[o], depth_s, poses[o], K, rays) for o in offsets]
             warped = [w for w, _ in warps]
@@ -639,9 +643,9 @@ class MonoPP(nn.Module):
                         sampled, inside = sample(warped_t[o][0], pixels + pairs[o].u_res)
                         synth.append(sampled)
                         valid.append(inside & (pairs[o].flow_valid if by_flow else pairs[o].valid))
-                    terms["res"] = (
-                        terms["res"] + residual_loss(target, synth, valid, alpha)[0] / n_scales
-                    )
+                    value_res, _, read = residual_loss(target, synth, valid, alpha)
+                    terms["res"] = terms["res"] + value_res / n_scales
+                    teacher_pixels = teacher_pixels + read.sum()
                 if weights["pp"] > 0:
                     # loss.pp_automask "teacher": D_pp's own M_auto replaces the student's.
                     own_auto = cfg_l.pp_automask == "teacher" and identity is not None
@@ -659,6 +663,7 @@ class MonoPP(nn.Module):
                         cert = pairs[j].cert if cfg_l.certainty_mask else pairs[j].valid
                         masks_pp.append((cert if own_auto else auto & cert) & pairs[j].valid)
                     own_identity = identity if own_auto else None
+                    teacher_pixels = teacher_pixels + sum(mask.sum() for mask in masks_pp)
                     terms["pp"] = (
                         terms["pp"]
                         + pp_loss(target, warped_pp, valid_pp, masks_pp, alpha, own_identity)
@@ -717,6 +722,7 @@ class MonoPP(nn.Module):
             poses=poses,
             maps=maps,
             moving_fraction=moving_fraction,
+            teacher_pixels=teacher_pixels,
         )
 
     def _teacher(

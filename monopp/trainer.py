@@ -145,6 +145,8 @@ class StepResult:
     skipped: bool = False
     bad_terms: list[str] = field(default_factory=list)
     moving_fraction: float = 0.0
+    # optim.hold_idle_teacher: the teacher's terms read no pixel, its networks were not stepped
+    teacher_held: bool = False
 
 
 class SeededItems(Dataset):
@@ -334,6 +336,19 @@ class Trainer:
         o = self.cfg.optim
         return o.learning_rate * o.lr_gamma ** sum(epoch >= m for m in o.lr_milestones)
 
+    def _holds_teacher(self, stage: StageConfig) -> bool:
+        """Whether a step of ``stage`` without a pixel for L_res / L_pp leaves the teacher be.
+
+        ``optim.hold_idle_teacher``, a teacher that trains, and a stage that weights L_res or
+        L_pp (otherwise nothing but the flow smoothness trains it, and that on every step).
+        """
+        return (
+            self.cfg.optim.hold_idle_teacher
+            and self.model.has_teacher
+            and not self.model.teacher_frozen
+            and (stage.res > 0 or stage.pp > 0)
+        )
+
     def _unused_parameters(self, stage: StageConfig) -> bool:
         """Whether some trainable parameter gets no gradient in ``stage``.
 
@@ -426,13 +441,16 @@ class Trainer:
         # one decision for all ranks: a rank that skips backward alone would leave the
         # others waiting in the gradient all-reduce
         extra = [torch.as_tensor(out.moving_fraction, dtype=torch.float32, device=values.device)]
-        extra.append(any_rank(local_bad).float())
+        # the same all-reduce tells every rank whether any rank's teacher terms read a pixel
+        support = torch.as_tensor(out.teacher_pixels, dtype=torch.float32, device=values.device)
+        extra.extend(any_rank(torch.stack([local_bad.float(), support.gt(0).float()])).float())
         host = torch.cat([values, torch.stack(extra)]).cpu()
         n = len(TERM_NAMES)
         loss, terms = float(host[0]), dict(zip(TERM_NAMES, host[1 : 1 + n].tolist(), strict=True))
-        moving_fraction = float(host[-2])
+        moving_fraction = float(host[-3])
+        teacher_held = self._holds_teacher(stage) and not host[-1] > 0
         bad: list[str] = []
-        if host[-1] > 0:
+        if host[-2] > 0:
             bad = [TERM_NAMES[i] for i in weighted if not math.isfinite(host[1 + i])]
             if not bad:
                 bad = ["loss"] if not math.isfinite(loss) else ["another rank's terms"]
@@ -440,6 +458,9 @@ class Trainer:
             params = self._trainable()
             self.scaler.scale(out.loss).backward()
             self.scaler.unscale_(self.optimizer)
+            if teacher_held:  # no pixel for its terms: Adam skips parameters without a grad
+                for p in self.model.teacher_parameters():
+                    p.grad = None
             # the norm before clipping (max_norm inf multiplies by 1): one fused reduction
             clip = self.cfg.optim.grad_clip if self.cfg.optim.grad_clip > 0 else math.inf
             norm = torch.nn.utils.clip_grad_norm_(params, clip)
@@ -462,7 +483,9 @@ class Trainer:
                     f"{self.nonfinite_in_a_row} steps in a row had non-finite values "
                     f"({', '.join(bad)}); stopping (train.max_nonfinite_steps)"
                 )
-            return StepResult(float("nan"), terms, self.stage_name, True, bad, moving_fraction)
+            return StepResult(
+                float("nan"), terms, self.stage_name, True, bad, moving_fraction, teacher_held
+            )
         self.nonfinite_in_a_row = 0
         if self.step < self.cfg.optim.warmup_steps:  # the ramp changes the rate every step
             self._set_lr(self.epoch)
@@ -472,7 +495,9 @@ class Trainer:
             self.ema.update()
         self.step += 1
         self._last_maps = (batch, out) if self._wants_images() else None
-        return StepResult(loss, terms, self.stage_name, False, [], moving_fraction)
+        return StepResult(
+            loss, terms, self.stage_name, False, [], moving_fraction, teacher_held
+        )
 
     # ------------------------------------------------------------------ the loop
     def _loader(self, dataset: Dataset, sampler: Sampler) -> DataLoader:
@@ -846,6 +871,7 @@ class Trainer:
                 **{k: (v if math.isfinite(v) else None) for k, v in result.terms.items()},
                 "lr": lr,
                 "moving_fraction": result.moving_fraction,
+                "teacher_held": result.teacher_held,
                 "skipped": result.skipped,
             }
             self._log_file.write(json.dumps(record) + "\n")

@@ -407,6 +407,14 @@ class OptimConfig:
             is unchanged (the average is a shadow copy); validation, ``best.pt``, evaluation,
             inference and export use the averaged weights (``--weights raw`` for the trained
             ones); a checkpoint keeps both, so a resume continues exactly.
+        hold_idle_teacher: On a step where the teacher's terms (L_res, L_pp) read no pixel
+            (no pair moves by ``loss.min_translation``, or no flow implies a usable D_pp),
+            leave the teacher's networks (warping encoder, flowscale decoder) and their Adam
+            moments untouched instead of stepping them on a zero gradient: Adam's momentum
+            alone then moves every weight by about the rate per step, in the direction of
+            the last real gradients, and from scratch that ran the flow head's logits to
+            where the sigmoid saturates, a teacher that never recovers (README "The teacher
+            and the distillation, measured").
     """
 
     batch_size: int = 12
@@ -419,6 +427,7 @@ class OptimConfig:
     road_angle_lr_factor: float = 1.0
     warmup_steps: int = 0
     ema_decay: float = 0.0
+    hold_idle_teacher: bool = False
 
 
 @dataclass(frozen=True)

@@ -90,13 +90,14 @@ def all_reduce_sum(value: torch.Tensor) -> torch.Tensor:
 
 
 def any_rank(flag: torch.Tensor) -> torch.Tensor:
-    """Whether ``flag`` (a 0-d bool or number tensor) is true on at least one process.
+    """Whether ``flag`` (a bool or number tensor, 0-d or not) is true on at least one process.
 
     Lets every rank take the same decision (e.g. skip a step together), so no rank waits in
-    a gradient all-reduce that the others skipped.
+    a gradient all-reduce that the others skipped. Element-wise for a tensor of several
+    flags (one all-reduce for all); the result has ``flag``'s shape.
     """
-    value = flag.detach().to(torch.float32).reshape(1)
+    value = flag.detach().to(torch.float32).reshape(-1)
     if _distributed():
         value = value.clone()
         dist.all_reduce(value, op=dist.ReduceOp.MAX)
-    return value[0] > 0
+    return (value > 0).reshape(flag.shape)

@@ -41,6 +41,13 @@
 #   (one thread each; docs/experiments.md "The demo at 784 steps in bfloat16"). On the
 #   AVX512-BF16 EPYC a stage-2 step took 0.79 s in bf16 against 0.97 s in float32 (2 threads,
 #   the same session): the margin that keeps 784 steps inside the demo's 20 minutes there.
+# - optim.hold_idle_teacher: on a step whose L_res / L_pp read no pixel (no pair over
+#   loss.min_translation) Adam's momentum alone ran the flow head's logits into a saturated
+#   sigmoid, and the teacher died in seeds 2 and 3 (float32 and bf16). With the hold the four
+#   float32 seeds 0-3 all keep a teacher (coverage 0.46-0.81 from epoch 1): ratio 0.996 /
+#   1.007 / 0.937 / 0.949, median-scaled AbsRel 0.154 / 0.166 / 0.147 / 0.162 (0.157 +-
+#   0.009) against 0.922 / 0.999 / 0.978 / 0.950 and 0.161 +- 0.017 without
+#   (docs/experiments.md "Holding an idle teacher").
 data:
   dataset: synthetic
   data_path: data/synthetic
@@ -76,6 +83,7 @@ optim:
   batch_size: 4
   learning_rate: 4.0e-4      # from scratch (see the header)
   lr_milestones: [13]        # x0.1 for the distillation epoch (see the header)
+  hold_idle_teacher: true    # no teacher step without teacher pixels (see the header)
 
 schedule:                    # the paper's 5 / 15 / 5, shortened (stage 2 the longest)
   warmup:

@@ -56,11 +56,11 @@ from monopp.config import LossConfig, ModelConfig
 from monopp.data.synthetic import make_scene
 from monopp.geometry import (
     depth_to_gamma,
-    epipolar_vector,
     epipole,
     gamma_to_depth,
     gamma_to_residual_flow,
     homography,
+    match_to_residual_flow,
     pixel_grid,
     residual_flow_to_signed_flow,
     signed_flow_to_gamma,
@@ -143,15 +143,9 @@ def observed_flow(scene: Scene, o: int) -> Tensor:
     """The signed flow a perfect epipolar matcher outputs: the true motion's component on v."""
     T = scene.poses[o]
     H = homography(scene.K, T, scene.normal, scene.height)
-    q = scene.observed[o]
-    back = torch.einsum(
-        "brc,bchw->brhw", torch.linalg.inv(H), torch.cat([q, torch.ones_like(q[:, :1])], 1)
-    )
-    w = back[:, 2:3]
-    ok = scene.seen[o] & (w > 1e-9)
-    u = back[:, :2] / torch.where(ok, w, torch.ones_like(w)) - scene.pixels
-    v = epipolar_vector(scene.pixels, scene.K, T)
-    m = (u * v).sum(1, keepdim=True) / v.norm(dim=1, keepdim=True).clamp(min=1e-9)
+    u, ok = match_to_residual_flow(scene.observed[o], scene.pixels, H)
+    m = residual_flow_to_signed_flow(u, scene.pixels, scene.K, T)
+    ok = ok & scene.seen[o]
     return torch.where(ok & torch.isfinite(m), m, torch.zeros_like(m))
 
 

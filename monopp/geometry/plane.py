@@ -18,7 +18,7 @@ from torch import Tensor
 
 from monopp.geometry._checks import as_batch_vector, check_batch, check_tensor, safe_divide
 from monopp.geometry.camera import Intrinsics
-from monopp.geometry.precision import apply_matrix, float32_geometry, matmul
+from monopp.geometry.precision import apply_matrix, float32_geometry, inverse_3x3, matmul
 from monopp.geometry.projection import homogeneous
 
 __all__ = [
@@ -31,6 +31,7 @@ __all__ = [
     "epipolar_vector",
     "gamma_to_residual_flow",
     "residual_flow_to_signed_flow",
+    "match_to_residual_flow",
     "signed_flow_to_residual_flow",
     "signed_flow_to_gamma",
     "residual_flow_to_scale",
@@ -242,6 +243,38 @@ def residual_flow_to_signed_flow(
     check_tensor("u_res", u_res, ("B", 2, "H", "W"))
     direction, _ = _unit(epipolar_vector(pixels, K, T_src_tgt))
     return (u_res * direction).sum(dim=1, keepdim=True)
+
+
+@float32_geometry
+def match_to_residual_flow(
+    match: Tensor, pixels: Tensor, H_src_tgt: Tensor
+) -> tuple[Tensor, Tensor]:
+    """The residual flow that reaches a known source match through the road homography.
+
+    The homography-warped source is I_w(p) = I_s(H p), so a target pixel p whose point is
+    seen at q in the source sits at H^-1 q in I_w: u_res = H^-1 q - p, the flow a perfect
+    matcher of (I_t, I_w) outputs. Its component along v (:func:`residual_flow_to_signed_flow`)
+    is the signed flow m; the component across v is what no planar-parallax flow can express
+    (a pose whose rotation or direction is off).
+
+    Args:
+        match: [B,2,H,W] source pixel of each target pixel.
+        pixels: [B,2,H,W] target pixels (usually :func:`pixel_grid`).
+        H_src_tgt: [B,3,3] road homography (:func:`homography`).
+
+    Returns:
+        (u_res [B,2,H,W], valid [B,1,H,W]): 0 and invalid where H^-1 q lies at infinity or
+        H is singular.
+    """
+    check_tensor("match", match, ("B", 2, "H", "W"))
+    check_tensor("H_src_tgt", H_src_tgt, ("B", 3, 3))
+    inverse, regular = inverse_3x3(H_src_tgt, return_valid=True)
+    back = apply_matrix(inverse, homogeneous(match))
+    w = back[:, 2:3]
+    xy, valid = safe_divide(back[:, :2], w.abs().expand_as(back[:, :2]), EPS)
+    xy = xy * torch.sign(w)
+    valid = valid[:, :1] & regular.view(-1, 1, 1, 1)
+    return torch.where(valid, xy - pixels, torch.zeros_like(xy)), valid
 
 
 @float32_geometry

@@ -14,6 +14,7 @@ from monopp.geometry import (
     gamma_to_residual_flow,
     homography,
     make_pose,
+    match_to_residual_flow,
     pixel_grid,
     project,
     residual_flow_to_scale,
@@ -113,6 +114,46 @@ def test_residual_flow_lands_where_the_source_sees_the_point(camera, motion):
     m = residual_flow_to_signed_flow(u_res, pix, s.K, s.T_src_tgt)
     assert (m[above] > 0).all()
     assert m[static & (s.label == ROAD)].abs().max().item() < 1e-9
+
+
+@pytest.mark.parametrize("camera", list(CAMERAS))
+@pytest.mark.parametrize("motion", list(MOTIONS))
+def test_match_to_residual_flow_inverts_the_parallax(camera, motion):
+    # The rendered source pixel of every covisible point, brought back through H^-1, is the
+    # residual flow that formula 2 gives from the point's gamma; along v it is the signed
+    # flow, and nothing is left across v (the pose is the true one).
+    s = scene(camera, motion)
+    pix = grid_like(s)
+    H = homography(s.K, s.T_src_tgt, s.normal, s.height)
+    gamma = s.height_above_road / s.depth.clamp(min=1e-12)
+    u_res, ok = gamma_to_residual_flow(
+        gamma, pix, s.K, s.T_src_tgt, s.normal, s.height, return_valid=True
+    )
+    u_match, valid = match_to_residual_flow(s.source_pixels, pix, H)
+    static = s.covisible & ok & valid & (s.depth < 80)
+    assert static.sum() > 1000
+    assert (u_match - u_res).abs().amax(dim=1, keepdim=True)[static].max().item() < 1e-7
+    m = residual_flow_to_signed_flow(u_match, pix, s.K, s.T_src_tgt)
+    across = u_match - signed_flow_to_residual_flow(m, pix, s.K, s.T_src_tgt)
+    assert across.abs().amax(dim=1, keepdim=True)[static].max().item() < 1e-7
+    depth, good = gamma_to_depth(
+        signed_flow_to_gamma(m, pix, s.K, s.T_src_tgt, s.normal, s.height)[0],
+        pix, s.K, s.normal, s.height, return_valid=True,
+    )  # fmt: skip
+    far_from_epipole = static & good & (u_res.norm(dim=1, keepdim=True) > 0.05)
+    assert far_from_epipole.sum() > 500
+    rel = ((depth - s.depth).abs() / s.depth)[far_from_epipole]
+    assert rel.max().item() < 1e-5
+
+
+def test_match_to_residual_flow_marks_points_at_infinity():
+    # H = diag(1, 1, 0) sends every match to w = 0: invalid, 0, no inf or NaN.
+    H = torch.diag(torch.tensor([1.0, 1.0, 0.0], dtype=torch.float64))[None]
+    match = torch.rand(1, 2, 4, 5, dtype=torch.float64) * 10
+    pix = pixel_grid(4, 5, dtype=torch.float64)
+    u, valid = match_to_residual_flow(match, pix, H)
+    assert not valid.any()
+    assert torch.equal(u, torch.zeros_like(u))
 
 
 def test_source_height_with_vertical_motion():

@@ -98,6 +98,9 @@ class StepOutput:
     # pixels (summed over scales and pairs) that the weighted teacher terms L_res and L_pp
     # read: 0 on a step where no pair moves or no flow implies a usable D_pp (0-d tensor)
     teacher_pixels: Tensor | float = 0.0
+    # the teacher's scale-0 outputs per source offset, when the caller asked for the teacher
+    # depth (``teacher_depth``): for diagnosis (scripts/teacher_error.py), never for a loss
+    teacher_pairs: dict[int, TeacherPair] | None = None
 
 
 def _epipolar_norm(pixels: Tensor, K: Tensor, T_src_tgt: Tensor) -> Tensor:
@@ -723,6 +726,7 @@ class MonoPP(nn.Module):
             maps=maps,
             moving_fraction=moving_fraction,
             teacher_pixels=teacher_pixels,
+            teacher_pairs=teacher[0] if teacher_depth and teacher else None,
         )
 
     def _teacher(
@@ -866,3 +870,40 @@ class MonoPP(nn.Module):
         index = torch.cat(errors, dim=1).argmin(dim=1, keepdim=True)
         depth_pp = torch.cat(candidates, dim=1).gather(1, index)
         return static_mask(depth_mono, depth_pp, self.cfg.loss.static_delta), depth_pp
+
+
+def load_monopp(path, device: str | torch.device = "cpu") -> tuple[MonoPP, Config]:
+    """The whole MonoPP of a checkpoint (student, pose net, frozen teacher), in eval mode.
+
+    The weights are those evaluation and inference read (the run's weight average where it
+    kept one); the teacher is frozen, as in the distillation stage, whichever stage the
+    checkpoint was written in. Diagnosis and reports use it (scripts/demo_report.py,
+    scripts/teacher_error.py); training resumes through :meth:`monopp.trainer.Trainer.load`.
+
+    Raises:
+        CheckpointError: the file is not a readable monopp checkpoint, or its weights do not
+            fit its own config.
+    """
+    from monopp.config import config_from_dict
+    from monopp.utils.checkpoint import CheckpointError, checkpoint_weights, load_checkpoint
+
+    state = load_checkpoint(path, map_location="cpu")
+    try:
+        cfg = config_from_dict(state["config"])
+        weights, _ = checkpoint_weights(state, path)
+    except (KeyError, ValueError) as error:
+        raise CheckpointError(f"checkpoint '{path}': {error}") from None
+    # The weights come from the checkpoint: never fetch pretrained ones to build the nets.
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, pretrained="none"))
+    model = MonoPP(cfg)
+    if state.get("teacher_frozen"):
+        model.freeze_teacher()
+    try:
+        model.load_state_dict(weights)
+    except (KeyError, RuntimeError) as error:  # weights of another config
+        first = str(error).strip().splitlines()[-1].strip()
+        raise CheckpointError(
+            f"checkpoint '{path}' does not match its own config: {first}"
+        ) from None
+    model.freeze_teacher()  # the distillation stage reads the teacher's frozen encoder copy
+    return model.to(device).eval(), cfg

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import json
 import math
 import shutil
@@ -144,29 +143,13 @@ def _inverse_depth(depth: torch.Tensor) -> torch.Tensor:
 
 def load_monopp(path: Path):
     """The whole MonoPP model of a checkpoint (student, pose net, frozen teacher), eval mode."""
-    from monopp.config import config_from_dict
-    from monopp.method import MonoPP
-    from monopp.utils.checkpoint import CheckpointError, checkpoint_weights, load_checkpoint
+    from monopp.method import load_monopp as load
+    from monopp.utils.checkpoint import CheckpointError
 
     try:
-        state = load_checkpoint(path)
-        cfg = config_from_dict(state["config"])
-        # the weights evaluate / infer read: the weight average where the run kept one
-        weights, _ = checkpoint_weights(state, path)
-    except (CheckpointError, KeyError, ValueError) as error:
-        raise ReportError(f"checkpoint {path}: {error}") from None
-    # The weights come from the checkpoint: never fetch pretrained ones to build the nets.
-    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, pretrained="none"))
-    model = MonoPP(cfg)
-    if state.get("teacher_frozen"):
-        model.freeze_teacher()
-    try:
-        model.load_state_dict(weights)
-    except (KeyError, RuntimeError) as error:  # weights of another config
-        first = str(error).strip().splitlines()[-1].strip()
-        raise ReportError(f"checkpoint {path} does not match its own config: {first}") from None
-    model.freeze_teacher()  # the distillation stage reads the teacher's frozen encoder copy
-    return model.eval(), cfg
+        return load(path)
+    except CheckpointError as error:
+        raise ReportError(str(error)) from None
 
 
 def _per_image(run: Path) -> dict[str, dict[str, str]]:

@@ -13,7 +13,9 @@ two. For every target pixel with a GT depth and both neighbours as sources:
   through the model's homography), its component along the model's epipolar direction;
 - D*: D_pp of m* under the model's pose (the teacher's depth had its flow been perfect: the
   pose's part of the error); the teacher's own D_pp (of its m, the same formulas and clamp);
-- the student's depth on the same pixels.
+- the student's depth on the same pixels;
+- L_res's photometric error with the teacher's flow and with m* (is the wrong flow the loss's
+  minimum, or a minimum the teacher did not reach?).
 
 Per drive role (train / val / test, from ``W/splits/synthetic``) and per label class
 (``monopp.data.synthetic.LABEL_NAMES``; sky and moving cars left out: no rigid GT flow), over
@@ -43,15 +45,16 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 ROLES = ("train", "val", "test")
 SKIPPED_CLASSES = ("sky", "moving_car")
-FIELDS = ("m_star", "m", "d_teacher", "d_star", "d_student", "gt", "cert", "label")
+FIELDS = ("m_star", "m", "d_teacher", "d_star", "d_student", "gt", "cert", "label", "pe_teacher",
+          "pe_star")  # fmt: skip
 
 
 class TeacherErrorError(Exception):
     """Bad input: the message names the path or value and what was expected."""
 
 
-def flow_decomposition(batch, poses, m, model_cfg) -> dict[str, torch.Tensor]:
-    """Per-pixel m*, D* and the teacher's D_pp for one source of a batch.
+def flow_decomposition(batch, poses, m, model_cfg, alpha: float = 0.85) -> dict[str, torch.Tensor]:
+    """Per-pixel m*, D*, the teacher's D_pp and both flows' photometric errors, per source.
 
     Args:
         batch: a :class:`monopp.batch.Batch` with ``depth_gt`` at the network's size and
@@ -59,10 +62,13 @@ def flow_decomposition(batch, poses, m, model_cfg) -> dict[str, torch.Tensor]:
         poses: {offset: [B,4,4]} the model's T_src_tgt.
         m: {offset: [B,1,H,W]} the teacher's signed flow (pixels at this width).
         model_cfg: the run's ``ModelConfig`` (the depth clamp).
+        alpha: ``loss.ssim_alpha`` of the photometric error.
 
     Returns:
         per offset a dict of [B,1,H,W] maps: ``m_star``, ``d_star``, ``d_teacher`` (0 where
-        undefined) and ``ok`` (the GT match and both depths defined).
+        undefined), ``pe_teacher`` / ``pe_star`` (L_res's per-pixel error: the homography-warped
+        source sampled at p + u_res of m / m*, against the target) and ``ok`` (the GT match,
+        both depths and both samples defined).
     """
     from monopp.geometry import (
         backproject,
@@ -73,9 +79,13 @@ def flow_decomposition(batch, poses, m, model_cfg) -> dict[str, torch.Tensor]:
         pixel_grid,
         project,
         residual_flow_to_signed_flow,
+        sample,
         signed_flow_to_gamma,
+        signed_flow_to_residual_flow,
         transform_points,
+        warp_with_homography,
     )
+    from monopp.losses import photometric_error
 
     K, K_inv = batch.intrinsics.K, batch.intrinsics.inverse
     normal, height = batch.normal, batch.camera_height
@@ -102,12 +112,20 @@ def flow_decomposition(batch, poses, m, model_cfg) -> dict[str, torch.Tensor]:
         source_points = transform_points(batch.poses_gt[o].to(gt), points)
         match, z = project(source_points, K)
         in_front = z > 1e-6
-        u_star, reached = match_to_residual_flow(match, pixels, homography(K, pose, normal, height))
+        H_src_tgt = homography(K, pose, normal, height)
+        u_star, reached = match_to_residual_flow(match, pixels, H_src_tgt)
         m_star = residual_flow_to_signed_flow(u_star, pixels, K, pose)
         d_star, ok_star = depth_of(m_star, pose)
         d_teacher, ok_teacher = depth_of(m[o], pose)
         ok = (gt > 0) & in_front & reached & ok_star & ok_teacher
-        out[o] = {"m_star": m_star, "d_star": d_star, "d_teacher": d_teacher, "ok": ok}
+        out[o] = {"m_star": m_star, "d_star": d_star, "d_teacher": d_teacher}
+        warped, _ = warp_with_homography(batch.sources[o], H_src_tgt)
+        for key, flow in (("pe_teacher", m[o]), ("pe_star", m_star)):
+            u = signed_flow_to_residual_flow(flow, pixels, K, pose)
+            synth, inside = sample(warped, pixels + u)
+            out[o][key] = photometric_error(synth, batch.target, alpha)
+            ok = ok & inside
+        out[o]["ok"] = ok
     return out
 
 
@@ -203,8 +221,9 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
                 result = model(batch, SELECTION_STAGE, teacher_depth=True)
             pairs = result.teacher_pairs
             maps = flow_decomposition(
-                batch, result.poses, {o: p.m for o, p in pairs.items()}, cfg.model
-            )
+                batch, result.poses, {o: p.m for o, p in pairs.items()}, cfg.model,
+                cfg.loss.ssim_alpha,
+            )  # fmt: skip
             labels = np.stack([_labels(data_path, n, batch.target.shape[-2:]) for n in batch.names])
             for o, pair in pairs.items():
                 t, t_gt = result.poses[o][:, :3, 3], batch.poses_gt[o][:, :3, 3]
@@ -215,6 +234,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
                     "m_star": maps[o]["m_star"], "m": pair.m, "d_teacher": maps[o]["d_teacher"],
                     "d_star": maps[o]["d_star"], "d_student": result.depth,
                     "gt": batch.depth_gt, "cert": pair.cert,
+                    "pe_teacher": maps[o]["pe_teacher"], "pe_star": maps[o]["pe_star"],
                 }  # fmt: skip
                 for k, v in values.items():
                     acc[k].append(v[:, 0].numpy()[keep])
@@ -268,6 +288,8 @@ def summarise(role: str, name: str, c: dict[str, np.ndarray], sel, total: int) -
         "perfect_flow_abs_rel": float(star.mean()),
         "student_abs_rel": float(student.mean()),
         "student_abs_rel_median": float(np.median(student)),
+        "photometric_error_teacher": float(c["pe_teacher"][sel].mean()),
+        "photometric_error_perfect_flow": float(c["pe_star"][sel].mean()),
         "cert_share": float(certain.sum() / sel.sum()),
         "teacher_abs_rel_cert": float(rel("d_teacher", certain).mean()) if certain.any() else None,
         "student_abs_rel_cert": float(rel("d_student", certain).mean()) if certain.any() else None,
@@ -284,14 +306,16 @@ def format_tables(result: dict[str, Any]) -> str:
         length, cosine = d["translation_length_pred_over_gt"], d["direction_cosine"]
         lines.append(f"| {folder.split('/')[-1]} | {d['role']} | {length:.3f} | {cosine:.4f} |")
     lines += ["", "| role | class | share | median |m*| px | median |m - m*| px | D_pp AbsRel "
-              "(median) | perfect-flow D* AbsRel | student AbsRel (median) | M_cert keeps | "
-              "D_pp / student AbsRel on M_cert |", "|" + " --- |" * 10]  # fmt: skip
+              "(median) | perfect-flow D* AbsRel | student AbsRel (median) | L_res error m / m* | "
+              "M_cert keeps | D_pp / student AbsRel on M_cert |", "|" + " --- |" * 11]  # fmt: skip
     for r in result["rows"]:
         lines.append(
             f"| {r['role']} | {r['class']} | {r['share']:.2f} | {r['m_star_px']:.2f} | "
             f"{r['flow_error_px']:.2f} | {f(r['teacher_abs_rel'])} "
             f"({f(r['teacher_abs_rel_median'])}) | {f(r['perfect_flow_abs_rel'])} | "
             f"{f(r['student_abs_rel'])} ({f(r['student_abs_rel_median'])}) | "
+            f"{f(r['photometric_error_teacher'], 4)} / "
+            f"{f(r['photometric_error_perfect_flow'], 4)} | "
             f"{r['cert_share']:.2f} | {f(r['teacher_abs_rel_cert'])} / "
             f"{f(r['student_abs_rel_cert'])} |"
         )

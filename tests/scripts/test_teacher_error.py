@@ -61,6 +61,11 @@ def test_perfect_flow_under_the_true_pose_is_the_gt_depth(te, world):
         rel = ((maps[o]["d_teacher"] - gt).abs() / gt)[ok]
         assert rel.median() < 1e-4
         assert torch.equal(maps[o]["d_teacher"], maps[o]["d_star"])
+        # L_res's synthesis: where the parallax is large, m* explains the target far better
+        # than no residual flow (a flow with the wrong sign or frame would not)
+        big = maps[o]["ok"] & first[o]["ok"] & (maps[o]["m_star"].abs() > 1.0)
+        assert big.sum() > 50
+        assert maps[o]["pe_star"][big].mean() < 0.5 * first[o]["pe_teacher"][big].mean()
 
 
 def test_a_long_pose_scales_the_perfect_flow_depth_by_its_length(te, world):

@@ -20,7 +20,7 @@ two. For every target pixel with a GT depth and both neighbours as sources:
 Per drive role (train / val / test, from ``W/splits/synthetic``) and per label class
 (``monopp.data.synthetic.LABEL_NAMES``; sky and moving cars left out: no rigid GT flow), over
 the pixels where the teacher's pair is valid (moving, D_pp defined): the share of pixels,
-median |m*| and |m - m*| in pixels at this width, mean and median AbsRel of D_pp, D* and the
+median abs(m*) and abs(m - m*) in pixels at this width, mean and median AbsRel of D_pp, D* and the
 student, the share M_cert keeps and D_pp's AbsRel there; per drive the pose's translation
 length over the GT's (median over pairs) and the direction's cosine. ``OUT/teacher_error.json``
 holds every number, ``OUT/teacher_error.md`` the tables (also printed). The frames of a drive
@@ -305,9 +305,10 @@ def format_tables(result: dict[str, Any]) -> str:
     for folder, d in result["drives"].items():
         length, cosine = d["translation_length_pred_over_gt"], d["direction_cosine"]
         lines.append(f"| {folder.split('/')[-1]} | {d['role']} | {length:.3f} | {cosine:.4f} |")
-    lines += ["", "| role | class | share | median |m*| px | median |m - m*| px | D_pp AbsRel "
-              "(median) | perfect-flow D* AbsRel | student AbsRel (median) | L_res error m / m* | "
-              "M_cert keeps | D_pp / student AbsRel on M_cert |", "|" + " --- |" * 11]  # fmt: skip
+    header = ("| role | class | share | median abs(m*) px | median abs(m - m*) px | D_pp AbsRel "
+              "(median) | perfect-flow D* AbsRel | student AbsRel (median) | L_res error m / m* "
+              "| M_cert keeps | D_pp / student AbsRel on M_cert |")  # fmt: skip
+    lines += ["", header, "|" + " --- |" * 11]
     for r in result["rows"]:
         lines.append(
             f"| {r['role']} | {r['class']} | {r['share']:.2f} | {r['m_star_px']:.2f} | "

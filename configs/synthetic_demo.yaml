@@ -48,6 +48,14 @@
 #   1.007 / 0.937 / 0.949, median-scaled AbsRel 0.154 / 0.166 / 0.147 / 0.162 (0.157 +-
 #   0.009) against 0.922 / 0.999 / 0.978 / 0.950 and 0.161 +- 0.017 without
 #   (docs/experiments.md "Holding an idle teacher").
+# - model.teacher_mono_grad false: the teacher reads the student's encoder features but its
+#   losses (L_res, L_pp, the flow smoothness) do not train that encoder. At 192x64 and 784
+#   steps the teacher's D_pp is worse than the student's depth (its flow 0.3-0.4 px off:
+#   README "Where the teacher's error comes from"), and its gradient into the shared encoder
+#   cost the student structure: seeds 0-3 median-scaled AbsRel 0.157 / 0.144 / 0.142 / 0.155
+#   (0.150 +- 0.008) against 0.154 / 0.166 / 0.147 / 0.162 (0.157 +- 0.009), the separate
+#   world 0.162 +- 0.002 against 0.171 +- 0.011, ratio 0.994 / 1.001 / 0.947 / 0.922
+#   (docs/experiments.md "Where the teacher's error comes from").
 data:
   dataset: synthetic
   data_path: data/synthetic
@@ -74,6 +82,7 @@ model:
   num_scales: 1
   initial_depth: 3.0
   pose_translation_scale: 1.0
+  teacher_mono_grad: false   # the teacher's losses leave the student's encoder (see the header)
 
 loss:
   flat:

@@ -82,9 +82,8 @@ def test_gamma_is_height_over_depth(camera, dtype):
     assert torch.allclose(back.double()[known], s.depth[known], rtol=1e3 * TOL[dtype])
 
 
-@pytest.mark.parametrize("camera", list(CAMERAS))
-@pytest.mark.parametrize("motion", list(MOTIONS))
-def test_residual_flow_lands_where_the_source_sees_the_point(camera, motion):
+def exact_parallax(camera, motion):
+    """A rendered scene, its pixel grid, road homography, exact gamma and residual flow."""
     s = scene(camera, motion)
     pix = grid_like(s)
     H = homography(s.K, s.T_src_tgt, s.normal, s.height)
@@ -92,6 +91,13 @@ def test_residual_flow_lands_where_the_source_sees_the_point(camera, motion):
     u_res, ok = gamma_to_residual_flow(
         gamma, pix, s.K, s.T_src_tgt, s.normal, s.height, return_valid=True
     )
+    return s, pix, H, gamma, u_res, ok
+
+
+@pytest.mark.parametrize("camera", list(CAMERAS))
+@pytest.mark.parametrize("motion", list(MOTIONS))
+def test_residual_flow_lands_where_the_source_sees_the_point(camera, motion):
+    s, pix, H, gamma, u_res, ok = exact_parallax(camera, motion)
     static = s.covisible & ok & (s.depth < 80)
     assert static.sum() > 1000
     # I_w(q) = I_s(H q): the point reached by p + u_res in I_w sits at H (p + u_res) in I_s.
@@ -122,13 +128,7 @@ def test_match_to_residual_flow_inverts_the_parallax(camera, motion):
     # The rendered source pixel of every covisible point, brought back through H^-1, is the
     # residual flow that formula 2 gives from the point's gamma; along v it is the signed
     # flow, and nothing is left across v (the pose is the true one).
-    s = scene(camera, motion)
-    pix = grid_like(s)
-    H = homography(s.K, s.T_src_tgt, s.normal, s.height)
-    gamma = s.height_above_road / s.depth.clamp(min=1e-12)
-    u_res, ok = gamma_to_residual_flow(
-        gamma, pix, s.K, s.T_src_tgt, s.normal, s.height, return_valid=True
-    )
+    s, pix, H, gamma, u_res, ok = exact_parallax(camera, motion)
     u_match, valid = match_to_residual_flow(s.source_pixels, pix, H)
     static = s.covisible & ok & valid & (s.depth < 80)
     assert static.sum() > 1000

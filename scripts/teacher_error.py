@@ -200,7 +200,14 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
             f"model.road_normal is '{cfg.model.road_normal}': this measure reads the world's "
             "given road normal (model.road_normal: given)"
         )
-    model.cfg = dataclasses.replace(model.cfg, loss=cfg.loss)  # e.g. a stricter M_cert
+    # the networks are the checkpoint's: only what reads them may change (e.g. a stricter M_cert)
+    fixed = [k.split("=")[0] for k in args.overrides if not k.startswith(("data.", "loss."))]
+    if fixed:
+        raise TeacherErrorError(
+            f"override {', '.join(fixed)}: only data.* and loss.* act here (the networks and "
+            "the model settings are the checkpoint's)"
+        )
+    model.cfg = dataclasses.replace(model.cfg, loss=cfg.loss)
     offsets = cfg.data.source_frames
     lo, hi = -min(offsets), max(offsets)
     pixels: dict[str, dict[str, list[np.ndarray]]] = {}
@@ -334,7 +341,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         help="comma-separated roles (train, val, test) or drive folders",
     )
     parser.add_argument("overrides", nargs="*", help="KEY=VALUE config overrides")
-    return parser.parse_args(argv)
+    return parser.parse_intermixed_args(argv)  # KEY=VALUE tokens before and after options
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -263,16 +263,15 @@ def match_to_residual_flow(
         H_src_tgt: [B,3,3] road homography (:func:`homography`).
 
     Returns:
-        (u_res [B,2,H,W], valid [B,1,H,W]): 0 and invalid where H^-1 q lies at infinity or
-        H is singular.
+        (u_res [B,2,H,W], valid [B,1,H,W]): 0 and invalid where H^-1 q has no positive third
+        coordinate (at infinity or behind, as :func:`warp_with_homography` treats H p) or H
+        is singular.
     """
     check_tensor("match", match, ("B", 2, "H", "W"))
     check_tensor("H_src_tgt", H_src_tgt, ("B", 3, 3))
     inverse, regular = inverse_3x3(H_src_tgt, return_valid=True)
     back = apply_matrix(inverse, homogeneous(match))
-    w = back[:, 2:3]
-    xy, valid = safe_divide(back[:, :2], w.abs().expand_as(back[:, :2]), EPS)
-    xy = xy * torch.sign(w)
+    xy, valid = safe_divide(back[:, :2], back[:, 2:3].expand_as(back[:, :2]), EPS)
     valid = valid[:, :1] & regular.view(-1, 1, 1, 1)
     return torch.where(valid, xy - pixels, torch.zeros_like(xy)), valid
 

@@ -123,5 +123,7 @@ def test_bad_input_is_named(te, world, tmp_path, capsys):
     assert te.main([*args, "--out", str(tmp_path / "o2"), "--drives", "nowhere"]) == 2
     err = capsys.readouterr().err
     assert "'nowhere'" in err and "train, val, test" in err
+    assert te.main([*args, "--out", str(tmp_path / "o3"), "model.min_depth=1"]) == 2
+    assert "model.min_depth" in capsys.readouterr().err
     assert te.main(["--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path)]) == 2
     assert "no such file" in capsys.readouterr().err

@@ -25,8 +25,9 @@ student, the share M_cert keeps and D_pp's AbsRel there; per drive the pose's tr
 length over the GT's (median over pairs) and the direction's cosine. ``OUT/teacher_error.json``
 holds every number, ``OUT/teacher_error.md`` the tables (also printed). The frames of a drive
 with two sources are listed in ``OUT/splits/<drive>.txt`` (the files the dataset reads).
-Trailing ``KEY=VALUE`` tokens override the checkpoint's config (e.g. ``loss.cert_flow_px=2``
-to see what a stricter M_cert keeps). Diagnosis only: no number here selects a model.
+``KEY=VALUE`` tokens override the checkpoint's ``data.*`` and ``loss.*`` settings (e.g.
+``loss.cert_flow_px=2`` to see what a stricter M_cert keeps); any other key is refused, since
+the networks are the checkpoint's. Diagnosis only: no number here selects a model.
 """
 
 from __future__ import annotations

@@ -519,11 +519,15 @@ class MonoPP(nn.Module):
         pose_grad = stage.homo_pose_grad
         road_copy = (cfg_l.homo_pose_grad if pose_grad == "default" else pose_grad) == "translation"
         with self._networks():
-            args = {o: (batch.target_aug, batch.sources_aug[o], o) for o in offsets}
-            both = {
-                o: self.pose_net(*a, road_copy=True) if road_copy else self.pose_net(*a)
-                for o, a in args.items()
-            }
+            if cfg_m.stack_sources:  # one pass over all offsets' pairs
+                sources = {o: batch.sources_aug[o] for o in offsets}
+                both = self.pose_net.forward_stacked(batch.target_aug, sources, road_copy)
+            else:
+                args = {o: (batch.target_aug, batch.sources_aug[o], o) for o in offsets}
+                both = {
+                    o: self.pose_net(*a, road_copy=True) if road_copy else self.pose_net(*a)
+                    for o, a in args.items()
+                }
         poses = {o: (p[0] if road_copy else p).float() for o, p in both.items()}
         road_poses = {o: p[1].float() for o, p in both.items()} if road_copy else poses
         if self.road_pitch is not None:  # model.road_normal "motion"
@@ -780,10 +784,12 @@ class MonoPP(nn.Module):
     def _teacher_flow(self, batch, feats, homographies) -> dict[int, list[Tensor | None]]:
         """The teacher's signed flow magnitude per source and decoder scale.
 
-        Training teacher: one warping-encoder pass per source, on the student's mono features
-        (shared, with gradients). Frozen teacher (stage 3): no gradients, and one pass over all
-        sources stacked along the batch; with eval-mode BatchNorm every sample is independent
-        of the others, so this equals the per-source passes and runs fewer, larger kernels.
+        Training teacher: one warping-encoder pass per source (one over all sources stacked
+        along the batch with ``model.stack_sources``), on the student's mono features
+        (shared, with gradients unless ``model.teacher_mono_grad`` is off). Frozen teacher
+        (stage 3): no gradients, and one pass over all sources stacked along the batch; with
+        eval-mode BatchNorm every sample is independent of the others, so this equals the
+        per-source passes and runs fewer, larger kernels.
         ``model.frozen_teacher_precision = "bf16"`` runs that pass under bfloat16 autocast.
         """
         W = batch.target.shape[-1]
@@ -793,12 +799,24 @@ class MonoPP(nn.Module):
         if not self.teacher_frozen:
             if not self.cfg.model.teacher_mono_grad:  # the teacher's losses leave the student
                 feats = [f.detach() for f in feats]
-            with self._networks():
-                flows = {
-                    o: self.flowscale(feats, self.warp_encoder(warped[o]), W) for o in batch.offsets
+            if not self.cfg.model.stack_sources:
+                with self._networks():
+                    flows = {
+                        o: self.flowscale(feats, self.warp_encoder(warped[o]), W)
+                        for o in batch.offsets
+                    }
+                return {
+                    o: [None if f is None else f.float() for f in fs] for o, fs in flows.items()
                 }
-            return {o: [None if f is None else f.float() for f in fs] for o, fs in flows.items()}
         n, B = len(batch.offsets), batch.target.shape[0]
+        if not self.teacher_frozen:  # model.stack_sources: one pass over all sources
+            with self._networks():
+                stacked = self.warp_encoder(torch.cat([warped[o] for o in batch.offsets]))
+                flows = self.flowscale([f.repeat(n, 1, 1, 1) for f in feats], stacked, W)
+            return {
+                o: [None if f is None else f[i * B : (i + 1) * B].float() for f in flows]
+                for i, o in enumerate(batch.offsets)
+            }
         device = batch.target.device
         if self.cfg.model.frozen_teacher_precision == "bf16":
             mono_encoder, warp_encoder, flowscale = self._bf16_teacher(device)

@@ -41,6 +41,7 @@ from monopp.data.loader import EightBitImages
 from monopp.deploy.paths import cpu_has_bf16
 from monopp.evaluation.metrics import METRIC_NAMES, compute_depth_metrics
 from monopp.method import TERM_NAMES, MonoPP
+from monopp.networks.conv_grad import use_gemm_weight_grad
 from monopp.schedule import stage_at
 from monopp.utils.checkpoint import (
     link_or_copy,
@@ -267,6 +268,8 @@ class Trainer:
         self.precision = resolve_precision(cfg.train.precision, self.device)
         seed_everything(cfg.train.seed)
         self.model = MonoPP(cfg).to(self.device)
+        if cfg.train.conv_weight_grad == "gemm":  # the state dict is unchanged
+            use_gemm_weight_grad(self.model)
         if self.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         if self.dist.enabled and cfg.train.sync_batchnorm and self.device.type == "cuda":

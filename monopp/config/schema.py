@@ -159,6 +159,12 @@ class ModelConfig:
             smoothness) train the mono encoder whose features it shares (True, the joint
             training); False detaches those features, so only L_mono and L_homo's pose path
             train the student in stages 1-2 and the teacher adapts its own networks.
+        stack_sources: Whether the pose net and the training teacher's warping encoder run
+            once over all source offsets stacked along the batch (one pass of 2B samples for
+            two offsets) instead of once per offset. The same networks and losses; in train
+            mode BatchNorm then normalises over the pairs of all offsets together (in eval
+            mode the outputs equal the per-offset passes). Fewer, larger kernels: faster on
+            a CPU (docs/experiments.md "Fewer, larger passes and a cheaper weight gradient").
     """
 
     mono_encoder_layers: ResNetLayers = 50
@@ -179,6 +185,7 @@ class ModelConfig:
     road_normal: Literal["given", "learned", "motion", "depth"] = "given"
     frozen_teacher_precision: Literal["fp32", "bf16"] = "fp32"
     teacher_mono_grad: bool = True
+    stack_sources: bool = False
 
 
 @dataclass(frozen=True)
@@ -460,6 +467,13 @@ class TrainConfig:
             the same way in every epoch (no M_static, the configured flat mask), so no ground
             truth is used. "val_abs_rel": the lowest metric AbsRel against the validation
             ground truth (uses GT; said in the console, selection.json and best.pt).
+        conv_weight_grad: "native": every convolution's backward is PyTorch's. "gemm": on
+            the CPU in float32 (no autocast), a convolution whose output has at most 16
+            positions (a ResNet's last stage at small inputs: 2x6 at 192x64) computes its
+            weight gradient as one matrix product with the unfolded input
+            (:mod:`monopp.networks.conv_grad`); the same gradient up to float32 round-off,
+            several times faster there than oneDNN's. No effect on CUDA, under bf16, or
+            outside training.
     """
 
     seed: int = 0
@@ -476,6 +490,7 @@ class TrainConfig:
     ddp_timeout_s: int = 600
     max_nonfinite_steps: int = 10
     select_best: Literal["self_supervised", "val_abs_rel"] = "self_supervised"
+    conv_weight_grad: Literal["native", "gemm"] = "native"
 
 
 @dataclass(frozen=True)

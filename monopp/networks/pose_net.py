@@ -89,3 +89,31 @@ class PoseNet(nn.Module):
         if not road_copy:
             return pose(axis_angle)
         return pose(axis_angle), pose(axis_angle.detach())
+
+    def forward_stacked(
+        self, target: Tensor, sources: dict[int, Tensor], road_copy: bool = False
+    ) -> dict[int, Tensor | tuple[Tensor, Tensor]]:
+        """:meth:`forward` for every offset of ``sources`` in one network pass.
+
+        The pairs of all offsets (each in temporal order) are stacked along the batch, so the
+        encoder runs once on n x B samples. In eval mode the result equals the per-offset
+        calls; in train mode BatchNorm normalises over all pairs together.
+        """
+        if not sources or 0 in sources:
+            raise ValueError(f"offsets must be non-zero and at least one, got {sorted(sources)}")
+        offsets = list(sources)
+        pairs = [(sources[o], target) if o < 0 else (target, sources[o]) for o in offsets]
+        axis_angle, translation = self.motion(
+            torch.cat([e for e, _ in pairs]), torch.cat([lt for _, lt in pairs])
+        )
+        B = target.shape[0]
+        out: dict[int, Tensor | tuple[Tensor, Tensor]] = {}
+        for i, o in enumerate(offsets):
+            aa, t = axis_angle[i * B : (i + 1) * B], translation[i * B : (i + 1) * B]
+
+            def pose(rotation: Tensor, t: Tensor = t, o: int = o) -> Tensor:
+                T_later_earlier = make_pose(axis_angle_to_matrix(rotation), t)
+                return invert_pose(T_later_earlier) if o < 0 else T_later_earlier
+
+            out[o] = (pose(aa), pose(aa.detach())) if road_copy else pose(aa)
+        return out

@@ -1,0 +1,75 @@
+"""scripts/step_time.py: a config's training steps timed under several override sets."""
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+from script_modules import script_module
+
+from monopp.config import load_config
+from monopp.data.synthetic import ensure_dataset
+
+REPO = Path(__file__).resolve().parents[2]
+TINY = str(REPO / "configs" / "synthetic_tiny.yaml")
+
+
+@pytest.fixture(scope="module")
+def st():
+    with script_module("step_time") as module:
+        yield module
+
+
+@pytest.fixture(scope="module")
+def data_args(tmp_path_factory):
+    data = tmp_path_factory.mktemp("step_time") / "synthetic"
+    args = [f"data.data_path={data}", f"data.splits_dir={data / 'splits'}", "model.num_scales=1"]
+    ensure_dataset(load_config([TINY], args).data, quiet=True)
+    return args
+
+
+def test_every_variant_times_every_step_in_the_asked_stage(st, data_args, tmp_path):
+    out = tmp_path / "t.json"
+    rc = st.main([
+        "--config", TINY, "--stage", "3", "--steps", "2", "--warmup", "1", "--threads", "1",
+        "--variant", "plain=",
+        "--variant", "gemm=train.conv_weight_grad=gemm,model.stack_sources=true",
+        "--json", str(out), *data_args,
+    ])  # fmt: skip
+    assert rc == 0
+    result = json.loads(out.read_text())
+    assert result["variants"] == {
+        "plain": [],
+        "gemm": ["train.conv_weight_grad=gemm", "model.stack_sources=true"],
+    }
+    steps = result["steps"]
+    assert set(steps) == {"plain", "gemm"}
+    assert steps["plain"]["ratio_to_first"] == 1.0
+    for s in steps.values():
+        assert len(s["all_s"]) == 2 and all(t > 0 for t in s["all_s"])
+        assert min(s["all_s"]) <= s["median_s"] <= max(s["all_s"])
+    assert result["threads"] == 1 and result["stage"] == 3
+
+
+def test_the_stage_maps_to_its_first_epoch(st):
+    cfg = load_config([TINY], ["schedule.warmup.epochs=2", "schedule.homography.epochs=3"])
+    assert [st.first_epoch_of_stage(cfg, s) for s in (1, 2, 3)] == [0, 2, 5]
+    none = load_config([TINY], ["schedule.warmup.epochs=0"])
+    with pytest.raises(st.StepTimeError, match="no warmup epoch"):
+        st.first_epoch_of_stage(none, 1)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--variant", "a=train.seed"], "'train.seed' is not KEY=VALUE"),
+        (["--variant", "=x=1"], "expected NAME=KEY=VALUE"),
+        (["--variant", "a=", "--variant", "a="], "names must differ"),
+        (["--variant", "a=", "stray"], "unknown argument 'stray'"),
+        (["--variant", "a=model.no_such_key=1"], "--variant a: .*model.no_such_key"),
+    ],
+)
+def test_bad_arguments_are_named(st, capsys, args, message):
+    assert st.main(["--config", TINY, *args]) == 2
+    err = capsys.readouterr().err
+    assert re.search(message, err), err

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
+from torch import Tensor
 from torch.utils.data import DataLoader, Dataset, Sampler
 from tqdm import tqdm
 
@@ -148,6 +149,42 @@ class StepResult:
     moving_fraction: float = 0.0
     # optim.hold_idle_teacher: the teacher's terms read no pixel, its networks were not stepped
     teacher_held: bool = False
+    # where the scale stands (see scale_readings): the batch's median student depth in
+    # metres, the pose net's forward speed and its translation length in metres per frame
+    depth_median: float = math.nan
+    speed: float = math.nan
+    translation: float = math.nan
+
+
+def scale_readings(out) -> Tensor:
+    """Where a step's scale stands: [median depth, forward speed, translation length].
+
+    The median of the student's depth over the batch in metres, and, over the batch and the
+    source offsets, the mean forward speed and the mean translation length of the pose net in
+    metres per frame. ``out.poses[o]`` is T_src_tgt: moving forwards, a source before the
+    target (o < 0) sees the target's points further away (t_z = +speed), one after it
+    closer, so the speed is ``-sign(o) t_z / |o|``; a negative speed is a pose net that
+    drives backwards. From the scratch start these show a scale collapse before the losses
+    do (README "Training", "Where the scale stands"). NaN where the output has no depth or
+    no pose.
+    """
+    depth = getattr(out, "depth", None)
+    poses = getattr(out, "poses", None) or {}
+    device = depth.device if depth is not None else torch.device("cpu")
+    median = (
+        depth.detach().float().median()
+        if depth is not None and depth.numel()
+        else torch.tensor(math.nan, device=device)
+    )
+    if not poses:
+        nan = torch.tensor(math.nan, device=device)
+        return torch.stack([median, nan, nan])
+    speeds, lengths = [], []
+    for o, T in poses.items():
+        t = T[:, :3, 3].detach().float()
+        speeds.append(t[:, 2] * (-math.copysign(1.0, o) / abs(o)))
+        lengths.append(t.norm(dim=1) / abs(o))
+    return torch.stack([median, torch.cat(speeds).mean(), torch.cat(lengths).mean()])
 
 
 class SeededItems(Dataset):
@@ -447,9 +484,12 @@ class Trainer:
         # the same all-reduce tells every rank whether any rank's teacher terms read a pixel
         support = torch.as_tensor(out.teacher_pixels, dtype=torch.float32, device=values.device)
         extra.extend(any_rank(torch.stack([local_bad.float(), support.gt(0).float()])).float())
-        host = torch.cat([values, torch.stack(extra)]).cpu()
+        # read with the terms (no extra host synchronisation)
+        host = torch.cat([values, scale_readings(out), torch.stack(extra)]).cpu()
         n = len(TERM_NAMES)
         loss, terms = float(host[0]), dict(zip(TERM_NAMES, host[1 : 1 + n].tolist(), strict=True))
+        names = ("depth_median", "speed", "translation")
+        scale = dict(zip(names, host[1 + n : 4 + n].tolist(), strict=True))
         moving_fraction = float(host[-3])
         teacher_held = self._holds_teacher(stage) and not host[-1] > 0
         bad: list[str] = []
@@ -487,7 +527,8 @@ class Trainer:
                     f"({', '.join(bad)}); stopping (train.max_nonfinite_steps)"
                 )
             return StepResult(
-                float("nan"), terms, self.stage_name, True, bad, moving_fraction, teacher_held
+                float("nan"), terms, self.stage_name, True, bad, moving_fraction, teacher_held,
+                **scale,
             )
         self.nonfinite_in_a_row = 0
         if self.step < self.cfg.optim.warmup_steps:  # the ramp changes the rate every step
@@ -499,7 +540,7 @@ class Trainer:
         self.step += 1
         self._last_maps = (batch, out) if self._wants_images() else None
         return StepResult(
-            loss, terms, self.stage_name, False, [], moving_fraction, teacher_held
+            loss, terms, self.stage_name, False, [], moving_fraction, teacher_held, **scale
         )
 
     # ------------------------------------------------------------------ the loop
@@ -875,6 +916,14 @@ class Trainer:
                 "lr": lr,
                 "moving_fraction": result.moving_fraction,
                 "teacher_held": result.teacher_held,
+                **{
+                    k: (v if math.isfinite(v) else None)
+                    for k, v in (
+                        ("depth_median", result.depth_median),
+                        ("speed", result.speed),
+                        ("translation", result.translation),
+                    )
+                },
                 "skipped": result.skipped,
             }
             self._log_file.write(json.dumps(record) + "\n")
@@ -885,6 +934,9 @@ class Trainer:
                 for k, v in result.terms.items():
                     self._writer.add_scalar(f"train/{k}", v, self.step)
                 self._writer.add_scalar("train/lr", lr, self.step)
+                for k in ("depth_median", "speed", "translation"):
+                    if math.isfinite(getattr(result, k)):
+                        self._writer.add_scalar(f"scale/{k}", getattr(result, k), self.step)
                 self._writer.add_scalar(
                     "train/stage",
                     ["warmup", "homography", "distill"].index(result.stage),

@@ -57,14 +57,14 @@
 #   world 0.162 +- 0.002 against 0.171 +- 0.011, ratio 0.994 / 1.001 / 0.947 / 0.922
 #   (docs/experiments.md "Where the teacher's error comes from").
 # - model.initial_speed 0.1 (metres a frame straight ahead at the start, a tenth of the world's
-#   0.6-1.4: a direction, not a scale). From the scratch start the first L_homo steps push the
-#   pose net's translation sideways (0.5-0.6 m a frame at steps 2-4, a fifth of it forward),
-#   then L_mono shrinks it to 0.04-0.1 m; a seed whose pose net started backwards (seed 3 with
-#   gemm and the floor) took the depth down with it to the 0.1 m minimum by step 20, a fixed
-#   point no loss leaves (every source sample out of view). Straight ahead at 0.1 m the same
-#   seed reached 0.92 m a frame and a median depth of 14.6 m by step 45, and trained: ratio
-#   1.002, median-scaled AbsRel 0.164, W ratio 0.934 (docs/experiments.md "Why a demo seed
-#   dies in its first 20 steps"; the step log's speed / depth_median fields show it).
+#   0.6-1.4: a direction, not a scale). From the scratch start the first L_homo steps throw the
+#   pose net's translation to 0.5-0.6 m a frame, at most a third of it along the road, then it
+#   falls back to 0.04-0.1 m (L_homo is flat there); a seed whose pose net started backwards
+#   (seed 3 with gemm and the floor) took the depth down with it to the 0.1 m minimum by step
+#   20, a fixed point no loss leaves (every source sample out of view). Straight ahead at
+#   0.1 m the same seed reached 0.92 m a frame and a median depth of 14.6 m by step 45, and
+#   trained: ratio 1.002, median-scaled AbsRel 0.164, W ratio 0.934 (docs/experiments.md "Why
+#   a demo seed dies in its first 20 steps"; the step log's speed / depth_median show it).
 # - train.conv_weight_grad gemm (the weight gradient of the 2x6-position convolutions as one
 #   matrix product: x0.88 a stage-2 step on the AVX2-only EPYC) and model.depth_slope_floor
 #   1e-6 (a saturated sigmoid keeps a gradient): with the two alone seeds 0-2 trained (0.159 /

@@ -56,19 +56,19 @@
 #   (0.150 +- 0.008) against 0.154 / 0.166 / 0.147 / 0.162 (0.157 +- 0.009), the separate
 #   world 0.162 +- 0.002 against 0.171 +- 0.011, ratio 0.994 / 1.001 / 0.947 / 0.922
 #   (docs/experiments.md "Where the teacher's error comes from").
-# - model.initial_speed 0.1 (metres a frame straight ahead at the start, a tenth of the world's
-#   0.6-1.4: a direction, not a scale). From the scratch start the first L_homo steps throw the
-#   pose net's translation to 0.5-0.6 m a frame, at most a third of it along the road, then it
-#   falls back to 0.04-0.1 m (L_homo is flat there); a seed whose pose net started backwards
-#   (seed 3 with gemm and the floor) took the depth down with it to the 0.1 m minimum by step
-#   20, a fixed point no loss leaves (every source sample out of view). Straight ahead at
-#   0.1 m the same seed reached 0.92 m a frame and a median depth of 14.6 m by step 45, and
-#   trained: ratio 1.002, median-scaled AbsRel 0.164, W ratio 0.934 (docs/experiments.md "Why
-#   a demo seed dies in its first 20 steps"; the step log's speed / depth_median show it).
-# - train.conv_weight_grad gemm (the weight gradient of the 2x6-position convolutions as one
-#   matrix product: x0.88 a stage-2 step on the AVX2-only EPYC) and model.depth_slope_floor
-#   1e-6 (a saturated sigmoid keeps a gradient): with the two alone seeds 0-2 trained (0.159 /
-#   0.162 / 0.148) and seed 3 died at step 20 as above.
+# - Measured and left off (docs/experiments.md "Why a demo seed dies in its first 20 steps"):
+#   train.conv_weight_grad gemm (x0.88 a stage-2 step on the AVX2-only EPYC, the same
+#   gradient up to round-off) with model.depth_slope_floor 1e-6: seeds 0-2 trained (median-
+#   scaled AbsRel 0.159 / 0.162 / 0.148) and seed 3's depth died at the 0.1 m minimum by step
+#   20: its pose net started backwards, the translation fell back to 0.04 m a frame after the
+#   first L_homo steps, and the depth followed it into a fixed point no loss leaves. A forward
+#   start (model.initial_speed 0.1, a tenth of the world's speed: a direction, not a scale)
+#   made seed 3 train (ratio 1.002, AbsRel 0.164) but seed 1 came out at 0.186 against this
+#   config's 0.144 (seed 3: 0.155): two seeds, both worse in structure, so none of the three
+#   is on. This config's student lived in every run measured on this CPU (seeds 0-3 and the
+#   fresh-clone demo; seeds 0-5 of its predecessor with the teacher's gradient on); a
+#   round-off change decides whether a start like seed 3's happens, and the step log's
+#   speed / depth_median show it in the first 20 steps (README "Where the scale stands").
 data:
   dataset: synthetic
   data_path: data/synthetic
@@ -96,8 +96,6 @@ model:
   initial_depth: 3.0
   pose_translation_scale: 1.0
   teacher_mono_grad: false   # the teacher's losses leave the student's encoder (see the header)
-  initial_speed: 0.1         # straight ahead, a tenth of the world's speed (see the header)
-  depth_slope_floor: 1.0e-6  # the sigmoid's backward never exactly 0 (see the header)
 
 loss:
   flat:
@@ -127,4 +125,3 @@ train:
   image_log_every_steps: 100
   checkpoint_every_steps: 200
   precision: auto            # bf16 where the CPU computes it natively (see the header)
-  conv_weight_grad: gemm     # the small-map weight gradients as one GEMM (see the header)

@@ -156,6 +156,10 @@ class StepResult:
     translation: float = math.nan
 
 
+SCALE_NAMES = ("depth_median", "speed", "translation")
+"""The fields of :func:`scale_readings`, in its order (StepResult, train_log.jsonl, scale/*)."""
+
+
 def scale_readings(out) -> Tensor:
     """Where a step's scale stands: [median depth, forward speed, translation length].
 
@@ -165,22 +169,14 @@ def scale_readings(out) -> Tensor:
     target (o < 0) sees the target's points further away (t_z = +speed), one after it
     closer, so the speed is ``-sign(o) t_z / |o|``; a negative speed is a pose net that
     drives backwards. From the scratch start these show a scale collapse before the losses
-    do (README "Training", "Where the scale stands"). NaN where the output has no depth or
-    no pose.
+    do (README "Training", "Where the scale stands"). Speed and length are NaN without a pose.
     """
-    depth = getattr(out, "depth", None)
-    poses = getattr(out, "poses", None) or {}
-    device = depth.device if depth is not None else torch.device("cpu")
-    median = (
-        depth.detach().float().median()
-        if depth is not None and depth.numel()
-        else torch.tensor(math.nan, device=device)
-    )
-    if not poses:
-        nan = torch.tensor(math.nan, device=device)
+    median = out.depth.detach().float().median()
+    if not out.poses:
+        nan = torch.full_like(median, math.nan)
         return torch.stack([median, nan, nan])
     speeds, lengths = [], []
-    for o, T in poses.items():
+    for o, T in out.poses.items():
         t = T[:, :3, 3].detach().float()
         speeds.append(t[:, 2] * (-math.copysign(1.0, o) / abs(o)))
         lengths.append(t.norm(dim=1) / abs(o))
@@ -488,8 +484,7 @@ class Trainer:
         host = torch.cat([values, scale_readings(out), torch.stack(extra)]).cpu()
         n = len(TERM_NAMES)
         loss, terms = float(host[0]), dict(zip(TERM_NAMES, host[1 : 1 + n].tolist(), strict=True))
-        names = ("depth_median", "speed", "translation")
-        scale = dict(zip(names, host[1 + n : 4 + n].tolist(), strict=True))
+        scale = dict(zip(SCALE_NAMES, host[1 + n : 4 + n].tolist(), strict=True))
         moving_fraction = float(host[-3])
         teacher_held = self._holds_teacher(stage) and not host[-1] > 0
         bad: list[str] = []
@@ -917,12 +912,8 @@ class Trainer:
                 "moving_fraction": result.moving_fraction,
                 "teacher_held": result.teacher_held,
                 **{
-                    k: (v if math.isfinite(v) else None)
-                    for k, v in (
-                        ("depth_median", result.depth_median),
-                        ("speed", result.speed),
-                        ("translation", result.translation),
-                    )
+                    k: (v if math.isfinite(v := getattr(result, k)) else None)
+                    for k in SCALE_NAMES
                 },
                 "skipped": result.skipped,
             }
@@ -934,7 +925,7 @@ class Trainer:
                 for k, v in result.terms.items():
                     self._writer.add_scalar(f"train/{k}", v, self.step)
                 self._writer.add_scalar("train/lr", lr, self.step)
-                for k in ("depth_median", "speed", "translation"):
+                for k in SCALE_NAMES:
                     if math.isfinite(getattr(result, k)):
                         self._writer.add_scalar(f"scale/{k}", getattr(result, k), self.step)
                 self._writer.add_scalar(

@@ -39,6 +39,8 @@ lint: $(STAMP)
 # The control keeps the earlier 1 / 4 / 1 epochs (336 steps) to fit the 20 minutes: it is
 # the control of the metric claim (no anchor, no scale), not of the structure, so the two
 # runs' AbsRel are not compared at equal steps.
+# The demo config stops a run whose depth collapses to the minimum (train.stop_on_collapse);
+# the control collapses in this budget, so its run warns instead and goes on to be scored.
 # Each line below is a command to copy; DEMO_START times the whole demo, install included.
 DEMO_START := $(shell date +%s)
 DEMO_EVAL  := --split synthetic --data-path data/synthetic --scaling both
@@ -46,7 +48,7 @@ DEMO_EVAL  := --split synthetic --data-path data/synthetic --scaling both
 demo: $(STAMP)
 	$(PY) -m monopp.train --config configs/synthetic_demo.yaml --run-dir runs/demo --overwrite
 	$(PY) -m monopp.evaluate --checkpoint runs/demo/checkpoints/last.pt $(DEMO_EVAL) --output runs/demo
-	$(PY) -m monopp.train --config configs/synthetic_demo.yaml --config configs/ablations/no_teacher.yaml --run-dir runs/demo_control --overwrite schedule.homography.epochs=4 'optim.lr_milestones=[5]'
+	$(PY) -m monopp.train --config configs/synthetic_demo.yaml --config configs/ablations/no_teacher.yaml --run-dir runs/demo_control --overwrite schedule.homography.epochs=4 'optim.lr_milestones=[5]' train.stop_on_collapse=false
 	$(PY) -m monopp.evaluate --checkpoint runs/demo_control/checkpoints/last.pt $(DEMO_EVAL) --output runs/demo_control
 	$(PY) scripts/demo_report.py --run runs/demo --control runs/demo_control --frames 3 --kitti ../shared/data --started-at $(DEMO_START)
 

@@ -125,3 +125,4 @@ train:
   image_log_every_steps: 100
   checkpoint_every_steps: 200
   precision: auto            # bf16 where the CPU computes it natively (see the header)
+  stop_on_collapse: true     # a dead student stops the demo in minutes, not at its end

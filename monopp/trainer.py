@@ -106,6 +106,8 @@ RESUMABLE_FIELDS = (
     "train.val_every_epochs",
     "train.ddp_timeout_s",
     "train.max_nonfinite_steps",
+    "train.collapse_steps",
+    "train.stop_on_collapse",
 )
 """Config fields that may differ between a checkpoint and the run that resumes it: where the
 data and the run live, how long to train, how often to log and checkpoint. Any other
@@ -157,6 +159,8 @@ class StepResult:
 
 
 SCALE_NAMES = ("depth_median", "speed", "translation")
+COLLAPSE_FACTOR = 1.1
+"""A batch median depth under this times model.min_depth counts as collapsed."""
 """The fields of :func:`scale_readings`, in its order (StepResult, train_log.jsonl, scale/*)."""
 
 
@@ -317,6 +321,8 @@ class Trainer:
         self.step = 0  # optimiser steps done in total
         self.stage_name = ""
         self.nonfinite_in_a_row = 0
+        # optimiser steps in a row with the depth at its minimum (train.collapse_steps)
+        self.collapsed_in_a_row = 0
         self.best_score = math.inf
         # {"criterion", "uses_ground_truth", "epoch", "value"} of best.pt (None: none yet)
         self.selection: dict[str, Any] | None = None
@@ -479,16 +485,21 @@ class Trainer:
         extra = [torch.as_tensor(out.moving_fraction, dtype=torch.float32, device=values.device)]
         # the same all-reduce tells every rank whether any rank's teacher terms read a pixel
         support = torch.as_tensor(out.teacher_pixels, dtype=torch.float32, device=values.device)
-        extra.extend(any_rank(torch.stack([local_bad.float(), support.gt(0).float()])).float())
+        readings = scale_readings(out)
+        # and whether any rank's depth is above the collapse line (train.collapse_steps)
+        alive = readings[0] > COLLAPSE_FACTOR * self.cfg.model.min_depth
+        flags = torch.stack([local_bad.float(), support.gt(0).float(), alive.float()])
+        extra.extend(any_rank(flags).float())
         # read with the terms (no extra host synchronisation)
-        host = torch.cat([values, scale_readings(out), torch.stack(extra)]).cpu()
+        host = torch.cat([values, readings, torch.stack(extra)]).cpu()
         n = len(TERM_NAMES)
         loss, terms = float(host[0]), dict(zip(TERM_NAMES, host[1 : 1 + n].tolist(), strict=True))
         scale = dict(zip(SCALE_NAMES, host[1 + n : 4 + n].tolist(), strict=True))
-        moving_fraction = float(host[-3])
-        teacher_held = self._holds_teacher(stage) and not host[-1] > 0
+        moving_fraction = float(host[-4])
+        collapsed = not host[-1] > 0
+        teacher_held = self._holds_teacher(stage) and not host[-2] > 0
         bad: list[str] = []
-        if host[-2] > 0:
+        if host[-3] > 0:
             bad = [TERM_NAMES[i] for i in weighted if not math.isfinite(host[1 + i])]
             if not bad:
                 bad = ["loss"] if not math.isfinite(loss) else ["another rank's terms"]
@@ -534,9 +545,32 @@ class Trainer:
             self.ema.update()
         self.step += 1
         self._last_maps = (batch, out) if self._wants_images() else None
+        self._count_collapse(collapsed, scale["depth_median"])
         return StepResult(
             loss, terms, self.stage_name, False, [], moving_fraction, teacher_held, **scale
         )
+
+    def _count_collapse(self, collapsed: bool, median: float) -> None:
+        """Counts the steps in a row with the depth at its minimum (train.collapse_steps).
+
+        Warns once when the count reaches the limit, or stops (train.stop_on_collapse).
+        Every rank takes the same decision: the flag it counts is all-reduced.
+        """
+        limit = self.cfg.train.collapse_steps
+        self.collapsed_in_a_row = self.collapsed_in_a_row + 1 if collapsed else 0
+        if limit == 0 or self.collapsed_in_a_row != limit:
+            return
+        text = (
+            f"step {self.step}: the student's depth has collapsed: the batch median depth "
+            f"{median:.3f} m has been within {COLLAPSE_FACTOR - 1:.0%} of model.min_depth "
+            f"{self.cfg.model.min_depth} m for {limit} steps in a row, where no loss has a "
+            "gradient and the run does not recover; from a scratch start this is a pose net "
+            "that began too short or backwards (the step log's speed): try another "
+            "train.seed or model.initial_speed (README \"When the depth collapses\")"
+        )
+        if self.cfg.train.stop_on_collapse:
+            raise TrainingError(f"{text}; stopping (train.stop_on_collapse)")
+        warnings.warn(text, RuntimeWarning, stacklevel=3)
 
     # ------------------------------------------------------------------ the loop
     def _loader(self, dataset: Dataset, sampler: Sampler) -> DataLoader:
@@ -792,6 +826,7 @@ class Trainer:
             "best_score": self.best_score,
             "selection": self.selection,
             "nonfinite_in_a_row": self.nonfinite_in_a_row,
+            "collapsed_in_a_row": self.collapsed_in_a_row,
             "log_lines": dict(self.log_lines),
             "rng": rng_state(self.device),  # host generators + this device's CUDA state
             "camera": self._training_camera(),  # what monopp.infer assumes without intrinsics
@@ -862,6 +897,7 @@ class Trainer:
         self.best_score = state["best_score"]
         self.selection = state.get("selection")
         self.nonfinite_in_a_row = state["nonfinite_in_a_row"]
+        self.collapsed_in_a_row = state.get("collapsed_in_a_row", 0)  # older checkpoints: 0
         # None = unknown (a checkpoint from before these counts): keep the logs as they are
         self.log_lines = dict(state.get("log_lines") or dict.fromkeys(self.log_lines))
         set_rng_state(state["rng"], self.device)  # CPU copies: a CUDA map_location is fine

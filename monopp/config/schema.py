@@ -462,6 +462,13 @@ class TrainConfig:
         ddp_timeout_s: Seconds a distributed collective may wait before the run fails.
         max_nonfinite_steps: Abort after this many consecutive steps with a non-finite loss
             (>= 1).
+        collapse_steps: After this many consecutive optimiser steps whose batch median depth
+            is within 10% of model.min_depth (on every rank), the student's depth has
+            collapsed: every source sample then falls outside the image, no loss has a
+            gradient and the run does not recover (README "When the depth collapses"). The
+            trainer warns once per collapse, or stops (stop_on_collapse). 0 = never checked.
+        stop_on_collapse: Stop with an error at a collapse instead of warning: a dead run
+            ends in minutes instead of at its last epoch.
         select_best: How checkpoints/best.pt is chosen among the validated epochs.
             "self_supervised" (default): the lowest validation L_mono + L_homo, both computed
             the same way in every epoch (no M_static, the configured flat mask), so no ground
@@ -489,6 +496,8 @@ class TrainConfig:
     sync_batchnorm: bool = False
     ddp_timeout_s: int = 600
     max_nonfinite_steps: int = 10
+    collapse_steps: int = 20
+    stop_on_collapse: bool = False
     select_best: Literal["self_supervised", "val_abs_rel"] = "self_supervised"
     conv_weight_grad: Literal["native", "gemm"] = "native"
 

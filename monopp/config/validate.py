@@ -148,5 +148,6 @@ def _validate(cfg: Config, rejected: Iterable[str] = ()) -> list[ConfigProblem]:
                  "val_every_epochs"):
         check(getattr(t, name) >= 0, f"train.{name}", "a non-negative number (0 = off)")
     check(t.max_nonfinite_steps >= 1, "train.max_nonfinite_steps", "a count of at least 1")
+    check(t.collapse_steps >= 0, "train.collapse_steps", "0 (never checked) or a count of steps")
     check(t.ddp_timeout_s >= 1, "train.ddp_timeout_s", "at least 1 second")
     return problems

@@ -56,19 +56,23 @@
 #   (0.150 +- 0.008) against 0.154 / 0.166 / 0.147 / 0.162 (0.157 +- 0.009), the separate
 #   world 0.162 +- 0.002 against 0.171 +- 0.011, ratio 0.994 / 1.001 / 0.947 / 0.922
 #   (docs/experiments.md "Where the teacher's error comes from").
+# - model.initial_speed 0.1 (the pose net starts straight ahead at a tenth of the world's
+#   speed: a direction, not a scale). Without it a seed whose pose net starts backwards
+#   follows the short translation down to the 0.1 m minimum depth, a fixed point no loss
+#   leaves: seed 3 died that way by step 40 in bf16 on the AVX512-BF16 EPYC, and with
+#   train.conv_weight_grad gemm + model.depth_slope_floor on the AVX2-only EPYC; where it
+#   lives, a slow start costs structure (float32, AVX512 EPYC: seeds 1 / 3 at 0.47-0.50 on
+#   the validation sequence through epochs 0-3, median-scaled AbsRel 0.203 / 0.161). Over six
+#   float32 seed-CPU pairs median-scaled AbsRel 0.156 +- 0.010 with it against 0.162 +-
+#   0.022 without, in bf16 seeds 0-3 0.161 +- 0.007 (the test ratio 0.959-0.983, W AbsRel
+#   0.169 +- 0.004) against the three live seeds' 0.159 +- 0.015 (W 0.182 +- 0.010)
+#   (docs/experiments.md "The forward start on two CPUs"): the mean within the spread, the
+#   worst run and the deaths not. The step log's speed / depth_median show a start in its
+#   first 20 steps (README "Where the scale stands").
 # - Measured and left off (docs/experiments.md "Why a demo seed dies in its first 20 steps"):
 #   train.conv_weight_grad gemm (x0.88 a stage-2 step on the AVX2-only EPYC, the same
-#   gradient up to round-off) with model.depth_slope_floor 1e-6: seeds 0-2 trained (median-
-#   scaled AbsRel 0.159 / 0.162 / 0.148) and seed 3's depth died at the 0.1 m minimum by step
-#   20: its pose net started backwards, the translation fell back to 0.04 m a frame after the
-#   first L_homo steps, and the depth followed it into a fixed point no loss leaves. A forward
-#   start (model.initial_speed 0.1, a tenth of the world's speed: a direction, not a scale)
-#   made seed 3 train (ratio 1.002, AbsRel 0.164) but seed 1 came out at 0.186 against this
-#   config's 0.144 (seed 3: 0.155): two seeds, both worse in structure, so none of the three
-#   is on. This config's student lived in every run measured on this CPU (seeds 0-3 and the
-#   fresh-clone demo; seeds 0-5 of its predecessor with the teacher's gradient on); a
-#   round-off change decides whether a start like seed 3's happens, and the step log's
-#   speed / depth_median show it in the first 20 steps (README "Where the scale stands").
+#   gradient up to round-off; with model.depth_slope_floor 1e-6 seeds 0-2 median-scaled
+#   AbsRel 0.159 / 0.162 / 0.148, no better than without).
 data:
   dataset: synthetic
   data_path: data/synthetic
@@ -96,6 +100,7 @@ model:
   initial_depth: 3.0
   pose_translation_scale: 1.0
   teacher_mono_grad: false   # the teacher's losses leave the student's encoder (see the header)
+  initial_speed: 0.1         # m/frame straight ahead at the start: a direction (see the header)
 
 loss:
   flat:

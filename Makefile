@@ -40,7 +40,8 @@ lint: $(STAMP)
 # the control of the metric claim (no anchor, no scale), not of the structure, so the two
 # runs' AbsRel are not compared at equal steps.
 # The demo config stops a run whose depth collapses to the minimum (train.stop_on_collapse);
-# the control collapses in this budget, so its run warns instead and goes on to be scored.
+# the control's depth collapsed in this budget before the forward start (model.initial_speed),
+# so a collapse there warns instead and the control goes on to be scored.
 # Each line below is a command to copy; DEMO_START times the whole demo, install included.
 DEMO_START := $(shell date +%s)
 DEMO_EVAL  := --split synthetic --data-path data/synthetic --scaling both

@@ -66,8 +66,9 @@
 #   float32 seed-CPU pairs median-scaled AbsRel 0.156 +- 0.010 with it against 0.162 +-
 #   0.022 without, in bf16 seeds 0-3 0.161 +- 0.007 (the test ratio 0.959-0.983, W AbsRel
 #   0.169 +- 0.004) against the three live seeds' 0.159 +- 0.015 (W 0.182 +- 0.010)
-#   (docs/experiments.md "The forward start on two CPUs"): the mean within the spread, the
-#   worst run and the deaths not. The step log's speed / depth_median show a start in its
+#   (bf16 seeds 4 / 5: 0.170 / 0.168 against 0.154 / 0.161; docs/experiments.md "The forward
+#   start on two CPUs"): the structure the same within the spread, the worst run and the
+#   deaths not. The step log's speed / depth_median show a start in its
 #   first 20 steps (README "Where the scale stands").
 # - Measured and left off (docs/experiments.md "Why a demo seed dies in its first 20 steps"):
 #   train.conv_weight_grad gemm (x0.88 a stage-2 step on the AVX2-only EPYC, the same

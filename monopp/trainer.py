@@ -159,9 +159,9 @@ class StepResult:
 
 
 SCALE_NAMES = ("depth_median", "speed", "translation")
+"""The fields of :func:`scale_readings`, in its order (StepResult, train_log.jsonl, scale/*)."""
 COLLAPSE_FACTOR = 1.1
 """A batch median depth under this times model.min_depth counts as collapsed."""
-"""The fields of :func:`scale_readings`, in its order (StepResult, train_log.jsonl, scale/*)."""
 
 
 def scale_readings(out) -> Tensor:

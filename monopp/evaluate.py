@@ -199,6 +199,7 @@ def _evaluate_depth(args, device) -> int:
         print(f"evaluating {what} on {args.split} ({len(dataset)} images, GT: {gt_source})")
         if model is not None:
             print(_describe_checkpoint(model.checkpoint_info))
+    labels = ev.synthetic_labels(dataset, data_path) if args.split == "synthetic" else None
     predictions = ev.predictions_from_model(
         model,
         dataset,
@@ -209,6 +210,7 @@ def _evaluate_depth(args, device) -> int:
         device=device,
         scale=scale,
         ext_disp=ext_disp,
+        labels=labels,
     )
     results, skipped = ev.score_predictions(
         predictions, args.split, rows, total=len(dataset), progress=not args.quiet

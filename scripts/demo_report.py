@@ -56,6 +56,7 @@ from monopp.evaluation.report import (
     MetricClaim,
     ablation_flags,
     check_metric_claim,
+    class_rows,
     format_value,
     markdown_table,
     metrics_rows,
@@ -676,6 +677,19 @@ def write_report(args, run: Path, checkpoint: Path) -> Path:
             f"Components: {_flags_text(path)}. Training took {_minutes(_train_seconds(path))}.",
             "",
             metrics_rows(evaluated),
+            "",
+        ]
+    by_class = class_rows(
+        [(label, summary if path == run else control) for label, path, _ in models]
+    )
+    if by_class is not None:
+        lines += [
+            "### Where the error lies (median-scaled, per label class)",
+            "",
+            "Each image's pixels of a class under that image's median-scaling factor, averaged "
+            "over the test images that show the class (`classes` in `metrics.json`).",
+            "",
+            by_class,
             "",
         ]
     lines += _frames_section(records, stage, args.frames)

@@ -71,6 +71,15 @@ def test_evaluate_a_checkpoint_on_the_synthetic_split(world, tmp_path, capsys):
     assert set(METRIC_NAMES) <= set(summary["metric"])
     assert set(METRIC_NAMES) | {"ratio_median", "ratio_std"} <= set(summary["median"])
     assert set(summary["bins"]["metric"]) == {"0-10", "10-20", "20-40", "40-80"}
+    # The world's label maps give per-class scores; their pixels add up to all scored pixels.
+    classes = summary["classes"]["median"]
+    assert {"road", "building"} <= set(classes)
+    assert sum(e["pixel_share"] for e in classes.values()) == pytest.approx(1.0)
+    lines = list(csv.DictReader((out / "metrics.csv").open()))
+    median = [r for r in lines if r["row"] == "median"]
+    scored = sum(int(r["num_pixels"]) for r in median if r["bin"] == "all")
+    assert sum(int(r["num_pixels"]) for r in median if r["bin"].startswith("class:")) == scored
+    assert "per class, median" in printed
 
     # The ratio, computed independently: the student on each frame, median(gt) / median(pred).
     model, _ = load_depth_model(checkpoint)
@@ -91,7 +100,9 @@ def test_evaluate_a_checkpoint_on_the_synthetic_split(world, tmp_path, capsys):
     per_image = list(csv.DictReader((out / "per_image.csv").open()))
     assert [r["name"] for r in per_image] == _test_lines(data)
     rows = list(csv.DictReader((out / "metrics.csv").open()))
-    assert {r["row"] for r in rows} == {"metric", "median"} and len(rows) == 10
+    assert {r["row"] for r in rows} == {"metric", "median"}
+    overall_and_bins = [r for r in rows if not r["bin"].startswith("class:")]
+    assert len(overall_and_bins) == 10 and len(rows) == 10 + 2 * len(classes)
 
 
 def test_exact_gt_disparity_scores_zero_error(world, tmp_path, capsys):

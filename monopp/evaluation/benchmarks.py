@@ -3,7 +3,8 @@
 :func:`build_eval_dataset` serves every split of :data:`SPLITS`: KITTI Eigen (GT from an
 exported npz or the Velodyne scans), the Eigen benchmark (the npz or the annotated maps),
 Cityscapes (the npy maps, top 3/4) and the synthetic world (its dense GT). Which pixels of
-each split's GT are scored is :func:`monopp.evaluation.scoring.evaluation_mask`.
+each split's GT are scored is :func:`monopp.evaluation.scoring.evaluation_mask`;
+:func:`synthetic_labels` reads the synthetic world's label maps for the per-class scores.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 
 from monopp.data.images import DataError
 
-__all__ = ["KITTI_CAMERA", "SPLITS", "build_eval_dataset"]
+__all__ = ["KITTI_CAMERA", "SPLITS", "build_eval_dataset", "synthetic_labels"]
 
 SPLITS = ("eigen", "eigen_benchmark", "cityscapes", "synthetic")
 
@@ -170,3 +171,51 @@ def build_eval_dataset(
         return _sample_gt(sample, str(dataset.depth_path(dataset.items[index])))
 
     return dataset, from_png, f"proj_depth/groundtruth maps under {data_path}"
+
+
+def synthetic_labels(
+    dataset: Any, data_path: str | Path
+) -> Callable[[int, Any], np.ndarray] | None:
+    """The label maps of a synthetic world's test images, for the per-class scores.
+
+    The KITTI layout of ``python -m monopp.data.synthetic`` writes
+    ``<drive>/labels/%010d.png`` (uint8 ids of ``LABEL_NAMES``) beside every frame's GT.
+
+    Args:
+        dataset: :func:`build_eval_dataset`'s dataset of the ``synthetic`` split.
+        data_path: The world's root.
+
+    Returns:
+        ``labels(index, sample)`` -> [H, W] uint8 ids, or None when the world has no label
+        maps (its first test image has none: the Cityscapes layout, or a folder that is no
+        synthetic world).
+
+    Raises:
+        DataError: (from the returned function) a test image's label map is missing or
+            unreadable while the first image had one.
+    """
+    import cv2
+
+    items = getattr(dataset, "items", None)
+    if not items:
+        return None
+    root = Path(data_path)
+
+    def path_of(index: int) -> Path:
+        item = items[index]
+        return root / item.folder / "labels" / f"{item.frame:010d}.png"
+
+    if not path_of(0).is_file():
+        return None
+
+    def read(index: int, sample: Any) -> np.ndarray:
+        path = path_of(index)
+        labels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
+        if labels is None or labels.ndim != 2:
+            raise DataError(
+                f"label map {path} is missing or not a single-channel image (the other test "
+                f"images of {root} have one)"
+            )
+        return labels
+
+    return read

@@ -26,7 +26,9 @@ The pipeline, per test image in split order:
    median(ratios) and ``ratio_std`` = std(ratios / ratio_median) (population std). Errors are
    also binned by GT distance, [0, 10), [10, 20), [20, 40), [40, 80) m: the metrics of each
    image's pixels in the bin, averaged over the images that have pixels there (GT beyond 80 m,
-   possible only on eigen_benchmark, is in no bin).
+   possible only on eigen_benchmark, is in no bin). On a synthetic world with label maps the
+   same metrics per label class (road, building, parked car, ...), each image's pixels of the
+   class under the image's own scale factor, averaged over the images that show the class.
 
 Scale-less external predictions should be scored with ``median`` or ``camera_height`` scaling;
 their ``metric`` row is meaningless.
@@ -39,7 +41,7 @@ Where each part lives (this module names them together, as :mod:`monopp.evaluate
 * :mod:`monopp.evaluation.results`: the printed table and the result files.
 """
 
-from monopp.evaluation.benchmarks import SPLITS, build_eval_dataset
+from monopp.evaluation.benchmarks import SPLITS, build_eval_dataset, synthetic_labels
 from monopp.evaluation.predictions import (
     Prediction,
     ScaleSettings,
@@ -58,6 +60,7 @@ from monopp.evaluation.scoring import (
     SCALINGS,
     ImageResult,
     bin_label,
+    class_names,
     evaluation_mask,
     resize_disparity,
     rows_for_scaling,
@@ -78,6 +81,7 @@ __all__ = [
     "ScaleSettings",
     "bin_label",
     "build_eval_dataset",
+    "class_names",
     "evaluation_mask",
     "format_table",
     "load_ext_disp",
@@ -90,5 +94,6 @@ __all__ = [
     "score_image",
     "score_predictions",
     "summarize",
+    "synthetic_labels",
     "write_results",
 ]

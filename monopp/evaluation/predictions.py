@@ -68,6 +68,8 @@ class Prediction:
         estimated_height: Camera height implied by the unscaled prediction.
         known_height: The camera height it was scaled to.
         fallback: The road trapezoid replaced an empty flat mask.
+        labels: [H, W] label ids at the GT size (the synthetic world's classes), or None:
+            then no per-class scores.
     """
 
     index: int
@@ -78,6 +80,7 @@ class Prediction:
     estimated_height: float | None = None
     known_height: float | None = None
     fallback: bool = False
+    labels: np.ndarray | None = None
 
 
 def post_process_weights(width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -154,6 +157,7 @@ def predictions_from_model(
     device: str | torch.device = "cpu",
     scale: ScaleSettings | None = None,
     ext_disp: np.ndarray | None = None,
+    labels: Callable[[int, Any], np.ndarray | None] | None = None,
 ) -> Iterator[Prediction]:
     """Predictions for every item of an evaluation dataset, in order.
 
@@ -169,6 +173,8 @@ def predictions_from_model(
         scale: Also recover the camera-height scale of each prediction (None = no).
         ext_disp: [N, h, w] external disparities to use instead of the model; the dataset
             must deliver samples at (h, w) when ``scale`` is on (K must match).
+        labels: ``labels(index, sample)`` -> [H, W] label ids or None (None = no labels;
+            :func:`monopp.evaluation.benchmarks.synthetic_labels`).
 
     Yields:
         One :class:`Prediction` per item.
@@ -197,6 +203,8 @@ def predictions_from_model(
         disp_np = disp.cpu().numpy()
         for i, sample in enumerate(samples):
             pred = Prediction(index, sample.name, disp_np[i], ground_truth(index, sample))
+            if labels is not None:
+                pred.labels = labels(index, sample)
             if recovery is not None:
                 pred.scale = float(recovery.scale[i])
                 pred.estimated_height = float(recovery.estimated_height[i])

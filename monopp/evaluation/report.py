@@ -24,6 +24,7 @@ __all__ = [
     "ablation_flags",
     "MetricClaim",
     "check_metric_claim",
+    "class_rows",
     "format_value",
     "markdown_table",
     "metrics_rows",
@@ -117,6 +118,34 @@ def metrics_rows(summary: dict[str, Any], rows: Sequence[str] = ("metric", "medi
             [row, *(format_value(values.get(k)) for k in METRIC_NAMES)]
             + (ratio if "ratio_median" in values else ["", ""])
         )
+    return markdown_table(header, body)
+
+
+def class_rows(summaries: Sequence[tuple[str, dict[str, Any]]], row: str = "median") -> str | None:
+    """Where the error lies: one line per label class, AbsRel and d1 of each evaluation.
+
+    Args:
+        summaries: (label, ``metrics.json`` content) pairs, e.g. the model and its control.
+        row: The scaling row whose per-class numbers are shown.
+
+    Returns:
+        A markdown table (class, its share of the first evaluation's scored pixels, then
+        AbsRel and d1 per evaluation), or None when the first evaluation has no per-class
+        numbers (no label maps).
+    """
+    first = (summaries[0][1].get("classes") or {}).get(row) if summaries else None
+    if not first:
+        return None
+    header = ["class", "pixels"]
+    for label, _ in summaries:
+        header += [f"{label}: AbsRel", f"{label}: d1"]
+    body = []
+    for name, entry in first.items():
+        line = [name.replace("_", " "), f"{100 * entry['pixel_share']:.1f}%"]
+        for _, summary in summaries:
+            other = ((summary.get("classes") or {}).get(row) or {}).get(name) or {}
+            line += [format_value(other.get("abs_rel")), format_value(other.get("a1"))]
+        body.append(line)
     return markdown_table(header, body)
 
 

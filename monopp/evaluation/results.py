@@ -2,7 +2,8 @@
 
 :func:`format_table` gives the community's table (LaTeX-ready); :func:`write_results` writes
 ``metrics.json`` (:func:`monopp.evaluation.scoring.summarize`'s dict), ``metrics.csv`` (the
-means, overall and per distance bin) and ``per_image.csv``.
+means, overall, per distance bin and per label class where there are label maps) and
+``per_image.csv``.
 """
 
 from __future__ import annotations
@@ -46,6 +47,14 @@ def format_table(summary: dict[str, Any]) -> str:
             f"std: {c['scale_std']:.3f} | no estimate: {c['failures']} | "
             f"trapezoid fallback: {c['fallbacks']}"
         )
+    for row in rows:
+        classes = summary.get("classes", {}).get(row)
+        if classes:
+            parts = [
+                f"{name} {e['abs_rel']:.3f} / {e['a1']:.3f} ({100 * e['pixel_share']:.0f}%)"
+                for name, e in classes.items()
+            ]
+            lines.append(f"per class, {row}: abs_rel / a1 (pixels) | " + " | ".join(parts))
     return "\n".join(lines)
 
 
@@ -67,7 +76,8 @@ def write_results(
 ) -> dict[str, Path]:
     """Write ``metrics.json``, ``metrics.csv`` and ``per_image.csv`` into ``output``.
 
-    ``metrics.csv`` has one line per (row, bin) with ``bin`` = "all" for the overall means;
+    ``metrics.csv`` has one line per (row, bin) with ``bin`` = "all" for the overall means and
+    ``class:<name>`` for a label class's;
     ``per_image.csv`` one line per image with every row's metrics, the median ratio and the
     camera-height scale. Non-finite numbers are written as JSON null / empty CSV cells.
 
@@ -106,6 +116,11 @@ def write_results(
             for label, entry in summary["bins"][row].items():
                 writer.writerow(
                     [row, label, entry["num_images"], entry["num_pixels"]]
+                    + [cell(entry[k]) for k in METRIC_NAMES]
+                )
+            for name, entry in summary.get("classes", {}).get(row, {}).items():
+                writer.writerow(
+                    [row, f"class:{name}", entry["num_images"], entry["num_pixels"]]
                     + [cell(entry[k]) for k in METRIC_NAMES]
                 )
     with paths["per_image"].open("w", newline="") as f:

@@ -3,7 +3,8 @@
 :func:`score_image` scores one :class:`~monopp.evaluation.predictions.Prediction` against its
 GT (the scored pixels of each split: :func:`evaluation_mask`; one result per row of
 :data:`ROWS`); :func:`score_predictions` runs it over a stream of predictions;
-:func:`summarize` averages the images, with the ratio statistics and the distance bins. The
+:func:`summarize` averages the images, with the ratio statistics, the distance bins and, where
+the prediction carries a label map (the synthetic world's ``labels/``), the label classes. The
 protocol step by step: :mod:`monopp.evaluation.evaluator`.
 """
 
@@ -31,6 +32,7 @@ __all__ = [
     "ROWS",
     "SCALINGS",
     "bin_label",
+    "class_names",
     "evaluation_mask",
     "resize_disparity",
     "rows_for_scaling",
@@ -44,6 +46,13 @@ ROWS = ("metric", "median", "camera_height")
 MIN_DEPTH = 1e-3
 MAX_DEPTH = 80.0
 DISTANCE_BINS = ((0.0, 10.0), (10.0, 20.0), (20.0, 40.0), (40.0, 80.0))
+
+
+def class_names() -> tuple[str, ...]:
+    """The label classes scored per class: the synthetic world's ``LABEL_NAMES`` (id = index)."""
+    from monopp.data.synthetic.world import LABEL_NAMES
+
+    return tuple(LABEL_NAMES)
 
 
 def bin_label(low: float, high: float) -> str:
@@ -118,6 +127,9 @@ class ImageResult:
         metrics: {row: {metric: value}}.
         bins: {row: {bin label: {metric: value} or None (no pixel in the bin)}}.
         bin_pixels: {bin label: scored pixels in the bin}.
+        classes: {row: {class name: {metric: value}}} over the scored pixels of each label
+            class present in the image (empty without a label map).
+        class_pixels: {class name: scored pixels of the class} (the classes present).
         ratio: Median-scaling ratio median(gt) / median(pred) (None without the median row).
         scale: Camera-height scale (None without that row; NaN when no estimate existed).
         estimated_height: Camera height implied by the unscaled prediction.
@@ -131,6 +143,8 @@ class ImageResult:
     metrics: dict[str, dict[str, float]] = field(default_factory=dict)
     bins: dict[str, dict[str, dict[str, float] | None]] = field(default_factory=dict)
     bin_pixels: dict[str, int] = field(default_factory=dict)
+    classes: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
+    class_pixels: dict[str, int] = field(default_factory=dict)
     ratio: float | None = None
     scale: float | None = None
     estimated_height: float | None = None
@@ -149,7 +163,13 @@ def score_image(
         rows: Rows to compute, a subset of :data:`ROWS`.
 
     Returns:
-        The result, or None when the image has no scored pixel.
+        The result, or None when the image has no scored pixel. With ``prediction.labels``
+        (an [H, W] map of label ids at the GT size) it also holds the metrics of each label
+        class's scored pixels, under the image's own scale factor of each row.
+
+    Raises:
+        ValueError: The label map's size differs from the GT's, or it holds an id that is no
+            class of :func:`class_names`.
     """
     unknown = [r for r in rows if r not in ROWS]
     if unknown:
@@ -178,6 +198,8 @@ def score_image(
             result.known_height = prediction.known_height
             result.fallback = prediction.fallback
             factors[row] = result.scale if math.isfinite(result.scale) else 1.0
+    in_class = _class_masks(prediction, gt.shape, mask)
+    result.class_pixels = {name: int(c.sum()) for name, c in in_class.items()}
     in_bin = {bin_label(lo, hi): (g >= lo) & (g < hi) for lo, hi in DISTANCE_BINS}
     result.bin_pixels = {label: int(b.sum()) for label, b in in_bin.items()}
     for row, factor in factors.items():
@@ -188,7 +210,31 @@ def score_image(
             label: compute_depth_metrics(g[b], scaled[b], **kwargs) if b.any() else None
             for label, b in in_bin.items()
         }
+        if in_class:
+            result.classes[row] = {
+                name: compute_depth_metrics(g[c], scaled[c], **kwargs)
+                for name, c in in_class.items()
+            }
     return result
+
+
+def _class_masks(
+    prediction: Prediction, shape: tuple[int, int], mask: np.ndarray
+) -> dict[str, np.ndarray]:
+    """{class name: bool over the scored pixels} for the classes present (none: no labels)."""
+    if prediction.labels is None:
+        return {}
+    labels = np.asarray(prediction.labels)
+    if labels.shape != tuple(shape):
+        raise ValueError(
+            f"{prediction.name}: label map of shape {labels.shape}, the GT is {tuple(shape)}"
+        )
+    names = class_names()
+    scored = labels[mask].astype(np.int64)
+    unknown = np.setdiff1d(np.unique(scored), np.arange(len(names)))
+    if unknown.size:
+        raise ValueError(f"{prediction.name}: label ids {unknown.tolist()} are no class of {names}")
+    return {names[i]: scored == i for i in np.unique(scored)}
 
 
 def score_predictions(
@@ -265,7 +311,9 @@ def summarize(
         ``median`` adds ``ratio_median`` / ``ratio_std``; ``camera_height`` adds
         ``scale_median``, ``scale_std``, ``method``, ``failures`` (images without an estimate)
         and ``fallbacks`` (images scored with the trapezoid instead of the flat mask);
-        ``skipped`` lists images without a scored pixel, when there are any.
+        ``skipped`` lists images without a scored pixel, when there are any; ``classes``
+        ({row: {class: {metric: mean over the images with the class, "num_images",
+        "num_pixels", "pixel_share"}}}) is there when the results have label maps.
     """
     if not results:
         raise ValueError("no image was scored")
@@ -307,6 +355,19 @@ def summarize(
             entry["num_pixels"] = int(sum(r.bin_pixels[label] for r in results))
             bins[row][label] = entry
     out["bins"] = bins
+    if any(r.class_pixels for r in results):
+        total = sum(r.class_pixels.get(name, 0) for r in results for name in class_names())
+        out["classes"] = {}
+        for row in rows:
+            out["classes"][row] = {}
+            for name in class_names():
+                present = [r for r in results if name in r.class_pixels]
+                if not present:
+                    continue
+                entry = _mean_metrics([r.classes[row][name] for r in present])
+                pixels = int(sum(r.class_pixels[name] for r in present))
+                entry.update(num_images=len(present), num_pixels=pixels, pixel_share=pixels / total)
+                out["classes"][row][name] = entry
     if skipped:
         out["skipped"] = list(skipped)
     return out

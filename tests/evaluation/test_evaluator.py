@@ -105,6 +105,58 @@ def test_score_image_rows_and_bins():
     assert result.bins["median"]["0-10"]["abs_rel"] == pytest.approx(0.0, abs=1e-6)
 
 
+def test_score_image_per_label_class_under_the_image_scale():
+    # Labels 1 (road) and 3 (building); 0 (sky) only where the GT is invalid, so not scored.
+    gt = np.array([[10.0, 10.0, 20.0, 0.0], [10.0, 20.0, 20.0, 40.0]], dtype=np.float32)
+    labels = np.array([[1, 1, 3, 0], [1, 3, 3, 3]], dtype=np.uint8)
+    depth = np.array([[10.0, 10.0, 30.0, 1.0], [20.0, 20.0, 40.0, 40.0]])
+    pred = _prediction(gt, depth)
+    pred.labels = labels
+    result = score_image(pred, "synthetic", rows=("metric", "median"))
+    assert result.class_pixels == {"road": 3, "building": 4}
+    # road: 10/10, 10/10, 20/10 -> abs_rel (0 + 0 + 1) / 3; building: 30/20, 20/20, 40/20, 40/40.
+    assert result.classes["metric"]["road"]["abs_rel"] == pytest.approx(1 / 3)
+    assert result.classes["metric"]["building"]["abs_rel"] == pytest.approx((0.5 + 0 + 1 + 0) / 4)
+    assert result.classes["metric"]["road"]["a1"] == pytest.approx(2 / 3)
+    # median: the image's factor median(gt) / median(pred) = 20 / 20 = 1 for every class here
+    ratio = np.median(gt[gt > 0]) / np.median(depth[gt > 0])
+    assert result.ratio == pytest.approx(ratio)
+    road = np.array([10.0, 10.0, 20.0]) * ratio
+    assert result.classes["median"]["road"]["abs_rel"] == pytest.approx(
+        np.mean(np.abs(road - 10.0) / 10.0)
+    )
+
+    other = _prediction(np.full((2, 4), 10.0, np.float32), np.full((2, 4), 20.0), index=1)
+    other.labels = np.full((2, 4), 1, np.uint8)  # road only, abs_rel 1
+    b = score_image(other, "synthetic", rows=("metric", "median"))
+    summary = summarize([result, b], ("metric", "median"), "synthetic", None)
+    road = summary["classes"]["metric"]["road"]
+    assert road["abs_rel"] == pytest.approx((1 / 3 + 1.0) / 2)  # a mean over the images
+    assert road["num_images"] == 2 and road["num_pixels"] == 11
+    assert road["pixel_share"] == pytest.approx(11 / 15)
+    assert summary["classes"]["metric"]["building"]["num_images"] == 1
+    assert "pole" not in summary["classes"]["metric"]  # absent classes are left out
+    assert "per class, median" in format_table(summary)
+
+
+def test_score_image_refuses_a_label_map_that_does_not_fit():
+    gt = np.full((2, 4), 10.0, np.float32)
+    pred = _prediction(gt, np.full((2, 4), 10.0))
+    pred.labels = np.ones((4, 8), np.uint8)
+    with pytest.raises(ValueError, match=r"img0: label map of shape \(4, 8\), the GT is \(2, 4\)"):
+        score_image(pred, "synthetic")
+    pred.labels = np.full((2, 4), 9, np.uint8)
+    with pytest.raises(ValueError, match=r"label ids \[9\] are no class"):
+        score_image(pred, "synthetic")
+
+
+def test_no_label_map_no_classes():
+    gt = np.full((2, 4), 10.0, np.float32)
+    result = score_image(_prediction(gt, np.full((2, 4), 10.0)), "synthetic")
+    assert result.classes == {} and result.class_pixels == {}
+    assert "classes" not in summarize([result], ("metric", "median"), "synthetic", None)
+
+
 def test_score_image_resizes_the_disparity_and_skips_empty_gt():
     gt = np.full((8, 16), 10.0, dtype=np.float32)
     pred = Prediction(0, "a", np.full((4, 8), 0.1, dtype=np.float32), gt)

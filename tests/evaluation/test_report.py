@@ -10,6 +10,7 @@ from monopp.evaluation.report import (
     ABLATION_COLUMNS,
     ablation_flags,
     check_metric_claim,
+    class_rows,
     format_value,
     markdown_table,
     metrics_rows,
@@ -109,3 +110,26 @@ def test_a_stage_without_epochs_does_not_count():
     flags = ablation_flags(cfg)
     assert flags["L_res"] and flags["L_pp"] and flags["M_cert"]
     assert not flags["L_homo"] and not flags["L_consist"] and not flags["M_static"]
+
+
+def test_class_rows_one_line_per_class_of_the_first_evaluation():
+    def classes(road, car):
+        entries = {"road": (road, 0.9, 0.75), "parked_car": (car, 0.5, 0.25)}
+        return {
+            "classes": {
+                "median": {
+                    k: {"abs_rel": a, "a1": d, "pixel_share": p} for k, (a, d, p) in entries.items()
+                }
+            }
+        }
+
+    full = classes(0.08, 0.4)
+    control = classes(0.2, 0.6)
+    del control["classes"]["median"]["parked_car"]
+    table = class_rows([("full", full), ("control", control)]).splitlines()
+    assert (
+        table[0] == "| class | pixels | full: AbsRel | full: d1 | control: AbsRel | control: d1 |"
+    )
+    assert table[2] == "| road | 75.0% | 0.080 | 0.900 | 0.200 | 0.900 |"
+    assert table[3] == "| parked car | 25.0% | 0.400 | 0.500 | n/a | n/a |"
+    assert class_rows([("no labels", {"median": {}})]) is None

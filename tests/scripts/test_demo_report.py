@@ -104,6 +104,13 @@ def test_report_with_the_claim_the_tables_and_the_frames(runs, tmp_path, capsys)
     assert "trained without any of L_res, L_pp, L_consist, L_homo, M_static, M_cert" in text
     assert "Training took 1.0 min" in text
 
+    # Where the error lies: the per-class numbers of both metrics.json files.
+    assert "### Where the error lies" in text
+    road = metrics["classes"]["median"]["road"]
+    share = f"{100 * road['pixel_share']:.1f}%"
+    cells = f"{format_value(road['abs_rel'])} | {format_value(road['a1'])}"
+    assert f"| road | {share} | {cells} | {cells} |" in text
+
     # Two test frames (the test sequence's frames 1 and 2 have both sources), every figure.
     for k in (1, 2):
         for name in ("input", "disparity", "gt_disparity", "m_flat", "m_static", "cloud",

@@ -1,11 +1,11 @@
 # The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages, ~11 min of training
-# (2 cores with native bf16; about 1.25x that in float32 where the CPU has no bf16 units).
+# on 2 cores with native bf16 (AVX512-BF16 / AMX); about 3x that in float32 on an AVX2-only CPU.
 # The dataset is generated into data/synthetic at first use and reused afterwards.
 # This file alone is the full model (the study's last row), what `make demo` trains.
 # Run: python -m monopp.train --config configs/synthetic_demo.yaml [--config configs/ablations/no_consist.yaml]
 #
 # What differs from the paper's KITTI recipe, and why (measured, see README "The demo"):
-# the budget is 784 steps instead of ~80k, from scratch instead of ImageNet weights.
+# the budget is 1232 steps instead of ~80k, from scratch instead of ImageNet weights.
 # - loss.flat.prior_fallback: an untrained student's depth has no road structure, so the
 #   normal test finds no road pixel; the trapezoid prior stands in until it does.
 # - L_homo from the first step, weight 10: with L_mono alone the from-scratch pose net
@@ -70,6 +70,16 @@
 #   start on two CPUs"): the structure the same within the spread, the worst run and the
 #   deaths not. The step log's speed / depth_median show a start in its
 #   first 20 steps (README "Where the scale stands").
+# - epochs 1 / 20 / 1 (1232 steps; 1 / 12 / 1 before): bf16 seeds 0-5 on the AVX512-BF16
+#   EPYC (one thread each) median-scaled AbsRel 0.163 / 0.148 / 0.142 / 0.141 / 0.151 / 0.158
+#   (0.150 +- 0.009), every d1 >= 0.799, ratio 0.939-1.020, against 0.154 / 0.160 / 0.160 /
+#   0.170 / 0.170 / 0.168 (0.164 +- 0.007) at 784 steps; most of the gain on the parked cars
+#   (per-class AbsRel 0.33 against 0.38), the structure the depth misses most. On the separate
+#   world W the two lengths are level within the spread (0.166 +- 0.017 against 0.171 +- 0.006):
+#   the gain is on the demo world's unseen drive, not yet across worlds (docs/experiments.md
+#   "Longer training, four decoder scales, and where the error lies"). The 1.6x steps cost
+#   ~4 min of the demo on that CPU; model.num_scales 4 instead costs 1.9x a step and gave no
+#   gain (0.148 / 0.165 against 0.154 / 0.160).
 # - Measured and left off (docs/experiments.md "Why a demo seed dies in its first 20 steps"):
 #   train.conv_weight_grad gemm (x0.88 a stage-2 step on the AVX2-only EPYC, the same
 #   gradient up to round-off; with model.depth_slope_floor 1e-6 seeds 0-2 median-scaled
@@ -110,7 +120,7 @@ loss:
 optim:
   batch_size: 4
   learning_rate: 4.0e-4      # from scratch (see the header)
-  lr_milestones: [13]        # x0.1 for the distillation epoch (see the header)
+  lr_milestones: [21]        # x0.1 for the distillation epoch (see the header)
   hold_idle_teacher: true    # no teacher step without teacher pixels (see the header)
 
 schedule:                    # the paper's 5 / 15 / 5, shortened (stage 2 the longest)
@@ -118,7 +128,7 @@ schedule:                    # the paper's 5 / 15 / 5, shortened (stage 2 the lo
     epochs: 1
     homo: 10.0
   homography:
-    epochs: 12
+    epochs: 20                # 1232 steps in all (see the header)
     homo: 10.0
   distill:
     epochs: 1

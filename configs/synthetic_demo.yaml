@@ -79,7 +79,8 @@
 #   the gain is on the demo world's unseen drive, not yet across worlds (docs/experiments.md
 #   "Longer training, four decoder scales, and where the error lies"). The 1.6x steps cost
 #   ~4 min of the demo on that CPU; model.num_scales 4 instead costs 1.9x a step and gave no
-#   gain (0.148 / 0.165 against 0.154 / 0.160).
+#   gain (0.148 / 0.165 against 0.154 / 0.160); loss.automask false at 1232 steps is worse
+#   (0.187 / 0.205 against 0.163 / 0.148, the parked cars too).
 # - Measured and left off (docs/experiments.md "Why a demo seed dies in its first 20 steps"):
 #   train.conv_weight_grad gemm (x0.88 a stage-2 step on the AVX2-only EPYC, the same
 #   gradient up to round-off; with model.depth_slope_floor 1e-6 seeds 0-2 median-scaled

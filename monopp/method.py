@@ -47,6 +47,7 @@ from monopp.geometry.normals import camera_height_ransac, trapezoid_mask
 from monopp.geometry.plane import V_MIN
 from monopp.losses import (
     certainty_mask,
+    coarse_mono_loss,
     consistency_loss,
     edge_aware_smoothness,
     homography_loss,
@@ -621,6 +622,20 @@ class MonoPP(nn.Module):
                 [v for _, v in warps] if cfg_l.mono_out_of_view == "mask" else None,
             )
             terms["mono"] = terms["mono"] + value / n_scales
+            for f in cfg_l.mono_coarse if s == 0 else ():  # loss.mono_coarse
+                value_c = coarse_mono_loss(
+                    target,
+                    [batch.sources[o] for o in offsets],
+                    depth_s,
+                    [poses[o] for o in offsets],
+                    batch.intrinsics,
+                    f,
+                    alpha,
+                    cfg_l.automask,
+                    keep_for_mono if (stage.static_mask and static is not None) else None,
+                    cfg_l.mono_out_of_view == "mask",
+                )
+                terms["mono"] = terms["mono"] + cfg_l.mono_coarse_weight * value_c / n_scales
             image_s = F.interpolate(target, size=disps_native[s].shape[-2:], mode="area")
             terms["smooth_disp"] = (
                 terms["smooth_disp"] + edge_aware_smoothness(disps_native[s], image_s) / 2**s

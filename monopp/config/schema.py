@@ -250,6 +250,14 @@ class LossConfig:
             pose project outside a source image: "border" (it takes the source's border
             value, as in Monodepth2) or "mask" (that source is not a candidate of the
             pixel's minimum; a pixel outside every source is left out).
+        mono_coarse: Downsampling factors (powers of two, each dividing the image size) at
+            which L_mono is computed once more and added to it, each at weight
+            ``mono_coarse_weight``: the target, the sources and the student's depth area-
+            averaged by the factor, the intrinsics scaled, the auto-mask of that size. A
+            coarse pixel's error trains the depth of all the pixels it averages, so a surface
+            whose depth is off by more than its texture's reach (a near, plain car body:
+            README "Where the error lies") still gets a gradient (empty: off, Monodepth2).
+        mono_coarse_weight: Weight of each coarse L_mono relative to the full-size one (>= 0).
         certainty_mask: Mask L_pp, and the teacher depths M_static and L_consist read, by
             M_cert (docs/masks.md).
         pp_automask: Which auto-mask masks L_pp: "student" (the student's M_auto of L_mono)
@@ -294,6 +302,8 @@ class LossConfig:
     ssim_alpha: float = 0.85
     automask: bool = True
     mono_out_of_view: Literal["border", "mask"] = "border"
+    mono_coarse: tuple[int, ...] = ()
+    mono_coarse_weight: float = 1.0
     certainty_mask: bool = True
     pp_automask: Literal["student", "teacher"] = "student"
     res_mask: Literal["depth", "flow"] = "depth"

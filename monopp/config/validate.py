@@ -93,6 +93,13 @@ def _validate(cfg: Config, rejected: Iterable[str] = ()) -> list[ConfigProblem]:
     in_range("loss.ssim_alpha", 0, 1)
     check(lo.disp_smoothness >= 0, "loss.disp_smoothness", "a non-negative weight")
     check(lo.flow_smoothness >= 0, "loss.flow_smoothness", "a non-negative weight")
+    check(all(f >= 2 and f & (f - 1) == 0 and d.height % f == 0 and d.width % f == 0
+              for f in lo.mono_coarse), "loss.mono_coarse",
+          f"powers of two >= 2 that divide the image size {d.height}x{d.width}",
+          reads=("data.height", "data.width"))
+    check(len(set(lo.mono_coarse)) == len(lo.mono_coarse), "loss.mono_coarse",
+          "unique factors")
+    check(lo.mono_coarse_weight >= 0, "loss.mono_coarse_weight", "a non-negative weight")
     check(lo.cert_eps_px > 0, "loss.cert_eps_px", "a positive distance in pixels")
     check(lo.cert_flow_px >= 0, "loss.cert_flow_px", "0 (off) or a positive flow in pixels")
     check(lo.cert_delta > 0, "loss.cert_delta", "a positive relative depth change")

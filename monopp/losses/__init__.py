@@ -10,6 +10,7 @@ from monopp.losses.photometric import (
 from monopp.losses.pose_prior import pose_prior_errors, pose_prior_loss
 from monopp.losses.smoothness import edge_aware_smoothness
 from monopp.losses.terms import (
+    coarse_mono_loss,
     consistency_loss,
     homography_loss,
     masked_mean,
@@ -21,6 +22,7 @@ from monopp.losses.terms import (
 __all__ = [
     "automask",
     "certainty_mask",
+    "coarse_mono_loss",
     "consistency_loss",
     "edge_aware_smoothness",
     "homography_loss",

@@ -9,16 +9,21 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
+from monopp.geometry.camera import Intrinsics
 from monopp.geometry.normals import _masked_median
 from monopp.geometry.precision import float32_geometry
+from monopp.geometry.projection import camera_rays
+from monopp.geometry.warp import warp_with_depth
 from monopp.losses.masks import automask
 from monopp.losses.photometric import min_over, photometric_error
 
 __all__ = [
     "masked_mean",
     "mono_loss",
+    "coarse_mono_loss",
     "residual_loss",
     "pp_loss",
     "homography_loss",
@@ -85,6 +90,72 @@ def mono_loss(
     if mask is not None:
         keep = keep & mask
     return masked_mean(best, keep), keep
+
+
+@float32_geometry
+def coarse_mono_loss(
+    target: Tensor,
+    sources: Sequence[Tensor],
+    depth: Tensor,
+    poses: Sequence[Tensor],
+    intrinsics: Intrinsics,
+    factor: int,
+    alpha: float = 0.85,
+    use_automask: bool = True,
+    mask: Tensor | None = None,
+    out_of_view_mask: bool = False,
+) -> Tensor:
+    """L_mono once more at 1/``factor`` of the size (``loss.mono_coarse``).
+
+    The target, the sources and the depth are area-averaged by ``factor`` and the sources
+    warped with the coarse depth through the scaled intrinsics (:meth:`Intrinsics.scaled`,
+    pixel centres kept), then :func:`mono_loss` runs at that size, its auto-mask included.
+    The depth is averaged, not subsampled: a coarse pixel's error trains every full-size
+    pixel under it, and its photometric basin is ``factor`` times wider in pixels, so a
+    surface whose depth is off by more than its own texture reaches (a near car's plain
+    body) still has a slope to descend.
+
+    Args:
+        target: [B,3,H,W] target image; H and W divisible by ``factor``.
+        sources: per source, [B,3,H,W] the unwarped source.
+        depth: [B,1,H,W] the student's depth in metres (the gradient flows into it).
+        poses: per source, [B,4,4] T_src_tgt.
+        intrinsics: the cameras at H x W.
+        factor: downsampling factor (>= 2).
+        alpha: SSIM weight.
+        use_automask: apply M_auto (computed at the coarse size).
+        mask: optional [B,1,H,W] bool mask at full size (stage 3: M_static); a coarse pixel
+            is kept only if every pixel under it is.
+        out_of_view_mask: a sample outside a source is no candidate (loss.mono_out_of_view
+            "mask"); False: the border value, as at full size.
+
+    Returns:
+        The scalar loss.
+    """
+    H, W = depth.shape[-2:]
+    if factor < 2 or H % factor or W % factor:
+        raise ValueError(f"coarse_mono_loss: factor {factor} must be >= 2 and divide {H}x{W}")
+    h, w = H // factor, W // factor
+    cam = intrinsics.scaled(h, w)
+    small = [F.avg_pool2d(x, factor) for x in (target, *sources)]
+    rays = camera_rays(cam.inverse, h, w)
+    depth_c = F.avg_pool2d(depth, factor)
+    warps = [
+        warp_with_depth(src, depth_c, T, cam.K, rays)
+        for src, T in zip(small[1:], poses, strict=True)
+    ]
+    keep = None if mask is None else F.max_pool2d((~mask).float(), factor) == 0
+    value, _ = mono_loss(
+        small[0],
+        [x for x, _ in warps],
+        small[1:],
+        alpha,
+        use_automask,
+        keep,
+        None,
+        [v for _, v in warps] if out_of_view_mask else None,
+    )
+    return value
 
 
 @float32_geometry

@@ -252,8 +252,9 @@ class LossConfig:
             pixel's minimum; a pixel outside every source is left out).
         mono_coarse: Downsampling factors (powers of two, each dividing the image size) at
             which L_mono is computed once more and added to it, each at weight
-            ``mono_coarse_weight``: the target, the sources and the student's depth area-
-            averaged by the factor, the intrinsics scaled, the auto-mask of that size. A
+            ``mono_coarse_weight``: the target and the sources area-averaged by the factor,
+            the student's depth through its inverse (exact for a plane), the intrinsics
+            scaled, the auto-mask of that size. A
             coarse pixel's error trains the depth of all the pixels it averages, so a surface
             whose depth is off by more than its texture's reach (a near, plain car body:
             README "Where the error lies") still gets a gradient (empty: off, Monodepth2).

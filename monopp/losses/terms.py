@@ -107,18 +107,21 @@ def coarse_mono_loss(
 ) -> Tensor:
     """L_mono once more at 1/``factor`` of the size (``loss.mono_coarse``).
 
-    The target, the sources and the depth are area-averaged by ``factor`` and the sources
-    warped with the coarse depth through the scaled intrinsics (:meth:`Intrinsics.scaled`,
-    pixel centres kept), then :func:`mono_loss` runs at that size, its auto-mask included.
-    The depth is averaged, not subsampled: a coarse pixel's error trains every full-size
-    pixel under it, and its photometric basin is ``factor`` times wider in pixels, so a
-    surface whose depth is off by more than its own texture reaches (a near car's plain
-    body) still has a slope to descend.
+    The target and the sources are area-averaged by ``factor``, the depth through its inverse
+    (the coarse depth is 1 / the block's mean of 1 / D: exact for any plane, whose inverse
+    depth is affine in the pixel; averaging the depth itself draws a road block farther than
+    its centre, by 4% for the first block under the horizon at 192x64), the sources are
+    warped with it through the scaled intrinsics (:meth:`Intrinsics.scaled`, pixel centres
+    kept), then :func:`mono_loss` runs at that size, its auto-mask included. A coarse
+    pixel's error trains every full-size pixel under it, and its photometric basin is
+    ``factor`` times wider in pixels, so a surface whose depth is off by more than its own
+    texture reaches (a near car's plain body) still has a slope to descend.
 
     Args:
         target: [B,3,H,W] target image; H and W divisible by ``factor``.
         sources: per source, [B,3,H,W] the unwarped source.
-        depth: [B,1,H,W] the student's depth in metres (the gradient flows into it).
+        depth: [B,1,H,W] the student's depth in metres, positive everywhere (it is
+            inverted; the gradient flows into it).
         poses: per source, [B,4,4] T_src_tgt.
         intrinsics: the cameras at H x W.
         factor: downsampling factor (>= 2).
@@ -139,7 +142,7 @@ def coarse_mono_loss(
     cam = intrinsics.scaled(h, w)
     small = [F.avg_pool2d(x, factor) for x in (target, *sources)]
     rays = camera_rays(cam.inverse, h, w)
-    depth_c = F.avg_pool2d(depth, factor)
+    depth_c = 1.0 / F.avg_pool2d(1.0 / depth, factor)
     warps = [
         warp_with_depth(src, depth_c, T, cam.K, rays)
         for src, T in zip(small[1:], poses, strict=True)

@@ -26,6 +26,7 @@ def rendered(seed: int, width: int = 192, height: int = 64):
         return torch.as_tensor(s.images[k]).permute(2, 0, 1).float()[None]
 
     depth = torch.as_tensor(s.depths[1]).float()[None, None]
+    depth = torch.where(depth > 0, depth, torch.full_like(depth, 100.0))  # the sky, as a student
     poses = [torch.as_tensor(s.relative_pose(k, 1)).float()[None] for k in (0, 2)]
     cam = Intrinsics(torch.as_tensor(s.K).float()[None], height, width)
     return img(1), [img(0), img(2)], depth, poses, cam
@@ -36,18 +37,45 @@ def test_the_coarse_loss_is_lowest_at_the_true_depth(seed):
     target, sources, depth, poses, cam = rendered(seed)
     at = {k: coarse_mono_loss(target, sources, depth * k, poses, cam, 4).item()
           for k in (0.7, 1.0, 1.4)}
-    # measured margins 1.3-2.2x (0.052 / 0.073 / 0.097 on seed 0)
+    # measured margins 1.3-2.1x (seed 0: 0.098 / 0.050 / 0.070)
     assert at[0.7] > 1.2 * at[1.0] and at[1.4] > 1.2 * at[1.0], at
 
 
-def test_the_gradient_reaches_every_pixel_under_a_coarse_pixel_equally():
+def test_the_gradient_reaches_every_pixel_under_a_coarse_pixel_equally_in_inverse_depth():
     target, sources, depth, poses, cam = rendered(0)
-    d = (depth * 1.3).requires_grad_(True)
-    coarse_mono_loss(target, sources, d, poses, cam, 4).backward()
-    g = d.grad[0, 0]
+    disp = (1.0 / (depth * 1.3)).requires_grad_(True)
+    coarse_mono_loss(target, sources, 1.0 / disp, poses, cam, 4).backward()
+    g = disp.grad[0, 0]
     blocks = g.reshape(16, 4, 48, 4)
-    assert torch.equal(blocks, blocks[:, :1, :, :1].expand_as(blocks))
+    same = blocks[:, :1, :, :1].expand_as(blocks)
+    assert torch.allclose(blocks, same, rtol=1e-5, atol=1e-6 * float(g.abs().max()))
     assert (g != 0).float().mean() > 0.3  # the case has gradient to spread
+
+
+def test_a_plane_keeps_its_depth_at_the_coarse_size():
+    """A plane's inverse depth is affine in the pixel, so the coarse depth (1 / the block's
+    mean of 1 / D) is the plane's depth at the coarse pixel's centre; the mean of D itself
+    would lie beyond it (the road's, rows under the horizon)."""
+    import torch.nn.functional as F
+
+    from monopp.geometry.projection import camera_rays
+
+    _, _, _, _, cam = rendered(0)
+    normal = torch.tensor([[0.0, -1.0, 0.0]])  # camera y down: the road below at height h
+    h = 1.65
+    rays = camera_rays(cam.inverse, 64, 192)  # [1,3,H,W], z = 1
+    n_dot = (normal[:, :, None, None] * rays).sum(1, keepdim=True)
+    below = -n_dot > 1e-3  # rows under the horizon
+    depth = torch.where(below, h / (-n_dot).clamp(min=1e-3), torch.full_like(n_dot, 80.0))
+    small = cam.scaled(16, 48)
+    rays_c = camera_rays(small.inverse, 16, 48)
+    n_dot_c = (normal[:, :, None, None] * rays_c).sum(1, keepdim=True)
+    block_below = F.max_pool2d((~below).float(), 4) == 0
+    exact = h / (-n_dot_c)
+    coarse = 1.0 / F.avg_pool2d(1.0 / depth, 4)
+    assert torch.allclose(coarse[block_below], exact[block_below], rtol=1e-5)
+    plain = F.avg_pool2d(depth, 4)
+    assert (plain[block_below] / exact[block_below]).max() > 1.04  # 1.044: the first full block
 
 
 def test_a_masked_pixel_masks_its_whole_coarse_pixel():

@@ -1,4 +1,4 @@
-# The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages, ~12 min of training
+# The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages, ~13 min of training
 # on 2 cores with native bf16 (AVX512-BF16 / AMX); about 3x that in float32 on an AVX2-only CPU.
 # The dataset is generated into data/synthetic at first use and reused afterwards.
 # This file alone is the full model (the study's last row), what `make demo` trains.
@@ -81,6 +81,16 @@
 #   ~4 min of the demo on that CPU; model.num_scales 4 instead costs 1.9x a step and gave no
 #   gain (0.148 / 0.165 against 0.154 / 0.160); loss.automask false at 1232 steps is worse
 #   (0.187 / 0.205 against 0.163 / 0.148, the parked cars too).
+# - loss.mono_coarse [4] (L_mono once more at a quarter of the size, the depth averaged through
+#   its inverse; README "A coarse L_mono"): the near parked cars' plain bodies give L_mono a
+#   basin of +-30% in depth and the student sat at 1.4-2.1x their depth on its flat part (a
+#   quarter of all the error). Seeds 0-3 (bf16, one thread each, AVX512-BF16 EPYC) median-
+#   scaled AbsRel 0.137 / 0.133 / 0.155 / 0.139 (0.141 +- 0.010) against 0.163 / 0.148 /
+#   0.142 / 0.141 (0.149 +- 0.010), on W 0.147 / 0.143 / 0.166 / 0.147 (0.151 +- 0.010)
+#   against 0.170 / 0.156 / 0.173 / 0.148 (0.162 +- 0.012), the parked cars 0.282 against
+#   0.332; the cost: the scale 4% longer on the mean (test ratio 0.961 / 0.924 / 0.906 /
+#   0.952, W 0.941 / 0.938 / 0.883 / 0.920), the metric AbsRel level (0.149 against 0.150)
+#   (docs/experiments.md "The near parked cars: a flat basin, and a coarse L_mono").
 # - Measured and left off (docs/experiments.md "Why a demo seed dies in its first 20 steps"):
 #   train.conv_weight_grad gemm (x0.88 a stage-2 step on the AVX2-only EPYC, the same
 #   gradient up to round-off; with model.depth_slope_floor 1e-6 seeds 0-2 median-scaled
@@ -115,6 +125,7 @@ model:
   initial_speed: 0.1         # m/frame straight ahead at the start: a direction (see the header)
 
 loss:
+  mono_coarse: [4]           # L_mono once more at a quarter of the size (see the header)
   flat:
     prior_fallback: 0.3
 

@@ -606,6 +606,7 @@ class MonoPP(nn.Module):
             if cfg_l.automask
             else None
         )
+        mono_mask = keep_for_mono if (stage.static_mask and static is not None) else None
         flats = []
         teacher_pixels = target.new_zeros(())
         for s, depth_s in enumerate(depths):
@@ -617,12 +618,13 @@ class MonoPP(nn.Module):
                 [batch.sources[o] for o in offsets],
                 alpha,
                 cfg_l.automask,
-                keep_for_mono if (stage.static_mask and static is not None) else None,
+                mono_mask,
                 identity,
                 [v for _, v in warps] if cfg_l.mono_out_of_view == "mask" else None,
             )
             terms["mono"] = terms["mono"] + value / n_scales
-            for f in cfg_l.mono_coarse if s == 0 else ():  # loss.mono_coarse
+            # loss.mono_coarse: once, from the full-size depth, at its own weight
+            for f in cfg_l.mono_coarse if s == 0 else ():
                 value_c = coarse_mono_loss(
                     target,
                     [batch.sources[o] for o in offsets],
@@ -632,10 +634,10 @@ class MonoPP(nn.Module):
                     f,
                     alpha,
                     cfg_l.automask,
-                    keep_for_mono if (stage.static_mask and static is not None) else None,
+                    mono_mask,
                     cfg_l.mono_out_of_view == "mask",
                 )
-                terms["mono"] = terms["mono"] + cfg_l.mono_coarse_weight * value_c / n_scales
+                terms["mono"] = terms["mono"] + cfg_l.mono_coarse_weight * value_c
             image_s = F.interpolate(target, size=disps_native[s].shape[-2:], mode="area")
             terms["smooth_disp"] = (
                 terms["smooth_disp"] + edge_aware_smoothness(disps_native[s], image_s) / 2**s

@@ -253,11 +253,12 @@ class LossConfig:
         mono_coarse: Downsampling factors (powers of two, each dividing the image size) at
             which L_mono is computed once more and added to it, each at weight
             ``mono_coarse_weight``: the target and the sources area-averaged by the factor,
-            the student's depth through its inverse (exact for a plane), the intrinsics
-            scaled, the auto-mask of that size. A
-            coarse pixel's error trains the depth of all the pixels it averages, so a surface
-            whose depth is off by more than its texture's reach (a near, plain car body:
-            README "Where the error lies") still gets a gradient (empty: off, Monodepth2).
+            the student's full-size depth through its inverse (exact for a plane), the
+            intrinsics scaled, the auto-mask of that size; computed once per step whatever
+            ``model.num_scales``. A coarse pixel's error trains the depth of all the pixels
+            it averages, so a surface whose depth is off by more than its texture's reach (a
+            near, plain car body: README "A coarse L_mono") still gets a gradient (empty:
+            off, Monodepth2).
         mono_coarse_weight: Weight of each coarse L_mono relative to the full-size one (>= 0).
         certainty_mask: Mask L_pp, and the teacher depths M_static and L_consist read, by
             M_cert (docs/masks.md).

@@ -103,7 +103,9 @@ def test_a_size_the_factor_does_not_divide_is_refused():
         coarse_mono_loss(target, sources, depth, poses, cam, 5)
 
 
-def test_the_step_adds_the_weighted_coarse_loss_to_l_mono():
+@pytest.mark.parametrize("num_scales", [1, 4])
+def test_the_step_adds_the_weighted_coarse_loss_to_l_mono(num_scales):
+    """Once per step from the full-size depth, at its weight, whatever the decoder scales."""
     from synthetic_samples import scene_sample
 
     from monopp.method import MonoPP
@@ -113,7 +115,8 @@ def test_the_step_adds_the_weighted_coarse_loss_to_l_mono():
     coarse_on = ["loss.mono_coarse=[4]", "loss.mono_coarse_weight=0.5"]
     for name, extra in (("off", []), ("on", coarse_on)):
         cfg = load_config(
-            [TINY_CONFIG], ["model.num_scales=1", "model.initial_depth=10.0", *extra]
+            [TINY_CONFIG],
+            [f"model.num_scales={num_scales}", "model.initial_depth=10.0", *extra],
         )
         torch.manual_seed(0)
         model = MonoPP(cfg).eval()

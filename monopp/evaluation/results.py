@@ -51,10 +51,13 @@ def format_table(summary: dict[str, Any]) -> str:
         classes = summary.get("classes", {}).get(row)
         if classes:
             parts = [
-                f"{name} {e['abs_rel']:.3f} / {e['a1']:.3f} ({100 * e['pixel_share']:.0f}%)"
+                f"{name} {e['abs_rel']:.3f} / {e['a1']:.3f} / x{e['depth_scale']:.2f} "
+                f"({100 * e['pixel_share']:.0f}%)"
                 for name, e in classes.items()
             ]
-            lines.append(f"per class, {row}: abs_rel / a1 (pixels) | " + " | ".join(parts))
+            lines.append(
+                f"per class, {row}: abs_rel / a1 / pred:GT (pixels) | " + " | ".join(parts)
+            )
     return "\n".join(lines)
 
 

@@ -128,7 +128,9 @@ class ImageResult:
         bins: {row: {bin label: {metric: value} or None (no pixel in the bin)}}.
         bin_pixels: {bin label: scored pixels in the bin}.
         classes: {row: {class name: {metric: value}}} over the scored pixels of each label
-            class present in the image (empty without a label map).
+            class present in the image (empty without a label map); besides the seven
+            metrics ``depth_scale``, the median of pred / GT over the class's pixels (under
+            the row's factor, before the clamp: above 1 the class is drawn too far).
         class_pixels: {class name: scored pixels of the class} (the classes present).
         ratio: Median-scaling ratio median(gt) / median(pred) (None without the median row).
         scale: Camera-height scale (None without that row; NaN when no estimate existed).
@@ -211,10 +213,11 @@ def score_image(
             for label, b in in_bin.items()
         }
         if in_class:
-            result.classes[row] = {
-                name: compute_depth_metrics(g[c], scaled[c], **kwargs)
-                for name, c in in_class.items()
-            }
+            result.classes[row] = {}
+            for name, c in in_class.items():
+                entry = compute_depth_metrics(g[c], scaled[c], **kwargs)
+                entry["depth_scale"] = float(np.median(scaled[c] / g[c]))
+                result.classes[row][name] = entry
     return result
 
 
@@ -312,7 +315,8 @@ def summarize(
         ``scale_median``, ``scale_std``, ``method``, ``failures`` (images without an estimate)
         and ``fallbacks`` (images scored with the trapezoid instead of the flat mask);
         ``skipped`` lists images without a scored pixel, when there are any; ``classes``
-        ({row: {class: {metric: mean over the images with the class, "num_images",
+        ({row: {class: {metric: mean over the images with the class, "depth_scale": the
+        median over those images of each one's median pred / GT, "num_images",
         "num_pixels", "pixel_share"}}}) is there when the results have label maps.
     """
     if not results:
@@ -365,6 +369,9 @@ def summarize(
                 if not present:
                     continue
                 entry = _mean_metrics([r.classes[row][name] for r in present])
+                entry["depth_scale"] = float(
+                    np.median([r.classes[row][name]["depth_scale"] for r in present])
+                )
                 pixels = int(sum(r.class_pixels[name] for r in present))
                 entry.update(num_images=len(present), num_pixels=pixels, pixel_share=pixels / total)
                 out["classes"][row][name] = entry

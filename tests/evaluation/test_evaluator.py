@@ -118,6 +118,9 @@ def test_score_image_per_label_class_under_the_image_scale():
     assert result.classes["metric"]["road"]["abs_rel"] == pytest.approx(1 / 3)
     assert result.classes["metric"]["building"]["abs_rel"] == pytest.approx((0.5 + 0 + 1 + 0) / 4)
     assert result.classes["metric"]["road"]["a1"] == pytest.approx(2 / 3)
+    # depth_scale: the median of pred / GT, road (1, 1, 2), building (1.5, 1, 2, 1)
+    assert result.classes["metric"]["road"]["depth_scale"] == pytest.approx(1.0)
+    assert result.classes["metric"]["building"]["depth_scale"] == pytest.approx(1.25)
     # median: the image's factor median(gt) / median(pred) = 20 / 20 = 1 for every class here
     ratio = np.median(gt[gt > 0]) / np.median(depth[gt > 0])
     assert result.ratio == pytest.approx(ratio)
@@ -133,10 +136,14 @@ def test_score_image_per_label_class_under_the_image_scale():
     road = summary["classes"]["metric"]["road"]
     assert road["abs_rel"] == pytest.approx((1 / 3 + 1.0) / 2)  # a mean over the images
     assert road["num_images"] == 2 and road["num_pixels"] == 11
+    assert road["depth_scale"] == pytest.approx(1.5)  # the median of the images' 1 and 2
     assert road["pixel_share"] == pytest.approx(11 / 15)
     assert summary["classes"]["metric"]["building"]["num_images"] == 1
     assert "pole" not in summary["classes"]["metric"]  # absent classes are left out
-    assert "per class, median" in format_table(summary)
+    table = format_table(summary)
+    assert "per class, median" in table
+    # the median row: image 1 at factor 1 (road 1, 1, 2), image 2 at 0.5 (exact): both at 1
+    assert "road 0.167 / 0.833 / x1.00 (73%)" in table  # abs_rel / a1 / pred:GT (pixels)
 
 
 def test_score_image_refuses_a_label_map_that_does_not_fit():

@@ -161,7 +161,8 @@ class StepResult:
 SCALE_NAMES = ("depth_median", "speed", "translation")
 """The fields of :func:`scale_readings`, in its order (StepResult, train_log.jsonl, scale/*)."""
 COLLAPSE_FACTOR = 1.1
-"""A batch median depth under this times model.min_depth counts as collapsed."""
+"""A batch median depth under this times model.min_depth, or over model.max_depth divided by
+it, counts as collapsed (near or far)."""
 
 
 def scale_readings(out) -> Tensor:
@@ -486,8 +487,11 @@ class Trainer:
         # the same all-reduce tells every rank whether any rank's teacher terms read a pixel
         support = torch.as_tensor(out.teacher_pixels, dtype=torch.float32, device=values.device)
         readings = scale_readings(out)
-        # and whether any rank's depth is above the collapse line (train.collapse_steps)
-        alive = readings[0] > COLLAPSE_FACTOR * self.cfg.model.min_depth
+        # and whether any rank's depth is between the collapse lines (train.collapse_steps)
+        m = self.cfg.model
+        alive = (readings[0] > COLLAPSE_FACTOR * m.min_depth) & (
+            readings[0] < m.max_depth / COLLAPSE_FACTOR
+        )
         flags = torch.stack([local_bad.float(), support.gt(0).float(), alive.float()])
         extra.extend(any_rank(flags).float())
         # read with the terms (no extra host synchronisation)
@@ -533,7 +537,13 @@ class Trainer:
                     f"({', '.join(bad)}); stopping (train.max_nonfinite_steps)"
                 )
             return StepResult(
-                float("nan"), terms, self.stage_name, True, bad, moving_fraction, teacher_held,
+                float("nan"),
+                terms,
+                self.stage_name,
+                True,
+                bad,
+                moving_fraction,
+                teacher_held,
                 **scale,
             )
         self.nonfinite_in_a_row = 0
@@ -551,7 +561,7 @@ class Trainer:
         )
 
     def _count_collapse(self, collapsed: bool, median: float) -> None:
-        """Counts the steps in a row with the depth at its minimum (train.collapse_steps).
+        """Counts the steps in a row with the depth at its minimum or maximum (collapse_steps).
 
         Warns once when the count reaches the limit, or stops (train.stop_on_collapse).
         Every rank takes the same decision: the flag it counts is all-reduced.
@@ -560,13 +570,25 @@ class Trainer:
         self.collapsed_in_a_row = self.collapsed_in_a_row + 1 if collapsed else 0
         if limit == 0 or self.collapsed_in_a_row != limit:
             return
+        m = self.cfg.model
+        if median > math.sqrt(m.min_depth * m.max_depth):  # nearer the maximum: far
+            where = (
+                f"within {COLLAPSE_FACTOR - 1:.0%} of model.max_depth {m.max_depth} m for "
+                f"{limit} steps in a row, where the disparity head has saturated and the run "
+                "does not recover; from a scratch start without a metric anchor this is a "
+                "pose net that ran too long (the step log's speed)"
+            )
+        else:
+            where = (
+                f"within {COLLAPSE_FACTOR - 1:.0%} of model.min_depth {m.min_depth} m for "
+                f"{limit} steps in a row, where no loss has a gradient and the run does not "
+                "recover; from a scratch start this is a pose net that began too short or "
+                "backwards (the step log's speed)"
+            )
         text = (
             f"step {self.step}: the student's depth has collapsed: the batch median depth "
-            f"{median:.3f} m has been within {COLLAPSE_FACTOR - 1:.0%} of model.min_depth "
-            f"{self.cfg.model.min_depth} m for {limit} steps in a row, where no loss has a "
-            "gradient and the run does not recover; from a scratch start this is a pose net "
-            "that began too short or backwards (the step log's speed): try another "
-            "train.seed or model.initial_speed (README \"When the depth collapses\")"
+            f"{median:.3f} m has been {where}: try another train.seed or model.initial_speed "
+            '(README "When the depth collapses")'
         )
         if self.cfg.train.stop_on_collapse:
             raise TrainingError(f"{text}; stopping (train.stop_on_collapse)")
@@ -947,10 +969,7 @@ class Trainer:
                 "lr": lr,
                 "moving_fraction": result.moving_fraction,
                 "teacher_held": result.teacher_held,
-                **{
-                    k: (v if math.isfinite(v := getattr(result, k)) else None)
-                    for k in SCALE_NAMES
-                },
+                **{k: (v if math.isfinite(v := getattr(result, k)) else None) for k in SCALE_NAMES},
                 "skipped": result.skipped,
             }
             self._log_file.write(json.dumps(record) + "\n")

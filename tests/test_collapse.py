@@ -1,4 +1,4 @@
-"""A student whose depth sits at model.min_depth is reported (train.collapse_steps)."""
+"""A student whose depth sits at model.min_depth or model.max_depth is reported (collapse_steps)."""
 
 import warnings
 
@@ -14,6 +14,8 @@ FAST = ["model.num_scales=1", "train.val_every_epochs=0", "train.log_every_steps
 # a student that starts 1% above the 0.1 m minimum, at a rate too small to leave it in a
 # few steps: the collapsed state of a dead run, reached without training into it
 COLLAPSED = ["model.initial_depth=0.101", "optim.learning_rate=1e-9"]
+# the far side: 0.5% under the 100 m maximum (a saturated disparity head)
+COLLAPSED_FAR = ["model.initial_depth=99.5", "optim.learning_rate=1e-9"]
 
 
 def _trainer(tmp_path, *overrides):
@@ -74,3 +76,24 @@ def test_the_check_can_be_off_and_rejects_a_negative_count(tmp_path):
     assert trainer.collapsed_in_a_row == 2
     with pytest.raises(ValueError, match="train.collapse_steps"):
         load_config([TINY_CONFIG], ["train.collapse_steps=-1"])
+
+
+def test_a_depth_at_its_maximum_is_a_collapse_too(tmp_path):
+    trainer, batch = _trainer(
+        tmp_path, *COLLAPSED_FAR, "train.collapse_steps=2", "train.stop_on_collapse=true"
+    )
+    result = trainer.train_step(batch)
+    assert result.depth_median > 99.0 and trainer.collapsed_in_a_row == 1
+    with pytest.raises(TrainingError, match=r"model\.max_depth 100\.0 m for 2 steps") as err:
+        trainer.train_step(batch)
+    assert "ran too long" in str(err.value) and "train.stop_on_collapse" in str(err.value)
+
+
+def test_a_far_but_living_depth_is_not_counted(tmp_path):
+    # 80 m: far, but under the line at 100 / 1.1 = 90.9 m
+    trainer, batch = _trainer(
+        tmp_path, "model.initial_depth=80", "optim.learning_rate=1e-9", "train.collapse_steps=1",
+        "train.stop_on_collapse=true",
+    )  # fmt: skip
+    result = trainer.train_step(batch)
+    assert 70.0 < result.depth_median < 90.0 and trainer.collapsed_in_a_row == 0

@@ -477,7 +477,8 @@ class TrainConfig:
         collapse_steps: After this many consecutive optimiser steps whose batch median depth
             is within 10% of model.min_depth (on every rank), the student's depth has
             collapsed: every source sample then falls outside the image, no loss has a
-            gradient and the run does not recover (README "When the depth collapses"). The
+            gradient and the run does not recover (README "When the depth collapses"); the
+            same at model.max_depth / 1.1 and above (a saturated disparity head). The
             trainer warns once per collapse, or stops (stop_on_collapse). 0 = never checked.
         stop_on_collapse: Stop with an error at a collapse instead of warning: a dead run
             ends in minutes instead of at its last epoch.

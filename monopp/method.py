@@ -99,6 +99,9 @@ class StepOutput:
     # pixels (summed over scales and pairs) that the weighted teacher terms L_res and L_pp
     # read: 0 on a step where no pair moves or no flow implies a usable D_pp (0-d tensor)
     teacher_pixels: Tensor | float = 0.0
+    # the fraction of the batch's images whose scale-0 M_flat fell back to the trapezoid prior
+    # (loss.flat.prior_fallback); NaN on a step without L_homo (0-d tensor)
+    flat_prior: Tensor | float = math.nan
     # the teacher's scale-0 outputs per source offset, when the caller asked for the teacher
     # depth (``teacher_depth``): for diagnosis (scripts/teacher_error.py), never for a loss
     teacher_pairs: dict[int, TeacherPair] | None = None
@@ -238,9 +241,10 @@ class MonoPP(nn.Module):
         return n
 
     def _plane_normal_ready(self) -> bool:
-        return self.road_plane_normal is not None and not torch.isnan(
-            self.road_plane_normal
-        ).any().item()
+        return (
+            self.road_plane_normal is not None
+            and not torch.isnan(self.road_plane_normal).any().item()
+        )
 
     @torch.no_grad()
     def update_road_plane(
@@ -608,6 +612,7 @@ class MonoPP(nn.Module):
         )
         mono_mask = keep_for_mono if (stage.static_mask and static is not None) else None
         flats = []
+        flat_prior = target.new_full((), math.nan)
         teacher_pixels = target.new_zeros(())
         for s, depth_s in enumerate(depths):
             warps = [warp_with_depth(batch.sources[o], depth_s, poses[o], K, rays) for o in offsets]
@@ -643,7 +648,7 @@ class MonoPP(nn.Module):
                 terms["smooth_disp"] + edge_aware_smoothness(disps_native[s], image_s) / 2**s
             )
             if weights["homo"] > 0:
-                flat = flat_area_mask(
+                flat, fell_back = flat_area_mask(
                     depth_s.detach(),
                     K,
                     normal,
@@ -654,10 +659,12 @@ class MonoPP(nn.Module):
                     trapezoid=cfg_l.flat.trapezoid,
                     rescale_to_height=cfg_l.flat.rescale_to_height,
                     prior_fallback=1.0 if homo_on_prior else cfg_l.flat.prior_fallback,
+                    return_fallback=True,
                 )
                 flats.append(flat)
                 if s == 0:
                     maps["flat_mask"] = flat
+                    flat_prior = fell_back.float().mean()
             if use_teacher:
                 pairs = teacher[s]
                 if weights["res"] > 0:
@@ -747,6 +754,7 @@ class MonoPP(nn.Module):
             maps=maps,
             moving_fraction=moving_fraction,
             teacher_pixels=teacher_pixels,
+            flat_prior=flat_prior,
             teacher_pairs=teacher[0] if teacher_depth and teacher else None,
         )
 

@@ -156,6 +156,9 @@ class StepResult:
     depth_median: float = math.nan
     speed: float = math.nan
     translation: float = math.nan
+    # the fraction of the batch's images whose M_flat was the trapezoid prior
+    # (loss.flat.prior_fallback: the student's road was too small); NaN without L_homo
+    flat_prior: float = math.nan
 
 
 SCALE_NAMES = ("depth_median", "speed", "translation")
@@ -483,7 +486,10 @@ class Trainer:
         local_bad = ~torch.isfinite(values[[0, *(1 + i for i in weighted)]]).all()
         # one decision for all ranks: a rank that skips backward alone would leave the
         # others waiting in the gradient all-reduce
-        extra = [torch.as_tensor(out.moving_fraction, dtype=torch.float32, device=values.device)]
+        extra = [
+            torch.as_tensor(out.flat_prior, dtype=torch.float32, device=values.device),
+            torch.as_tensor(out.moving_fraction, dtype=torch.float32, device=values.device),
+        ]
         # the same all-reduce tells every rank whether any rank's teacher terms read a pixel
         support = torch.as_tensor(out.teacher_pixels, dtype=torch.float32, device=values.device)
         readings = scale_readings(out)
@@ -499,6 +505,7 @@ class Trainer:
         n = len(TERM_NAMES)
         loss, terms = float(host[0]), dict(zip(TERM_NAMES, host[1 : 1 + n].tolist(), strict=True))
         scale = dict(zip(SCALE_NAMES, host[1 + n : 4 + n].tolist(), strict=True))
+        flat_prior = float(host[-5])
         moving_fraction = float(host[-4])
         collapsed = not host[-1] > 0
         teacher_held = self._holds_teacher(stage) and not host[-2] > 0
@@ -544,6 +551,7 @@ class Trainer:
                 bad,
                 moving_fraction,
                 teacher_held,
+                flat_prior=flat_prior,
                 **scale,
             )
         self.nonfinite_in_a_row = 0
@@ -557,7 +565,15 @@ class Trainer:
         self._last_maps = (batch, out) if self._wants_images() else None
         self._count_collapse(collapsed, scale["depth_median"])
         return StepResult(
-            loss, terms, self.stage_name, False, [], moving_fraction, teacher_held, **scale
+            loss,
+            terms,
+            self.stage_name,
+            False,
+            [],
+            moving_fraction,
+            teacher_held,
+            flat_prior=flat_prior,
+            **scale,
         )
 
     def _count_collapse(self, collapsed: bool, median: float) -> None:
@@ -969,6 +985,7 @@ class Trainer:
                 "lr": lr,
                 "moving_fraction": result.moving_fraction,
                 "teacher_held": result.teacher_held,
+                "flat_prior": result.flat_prior if math.isfinite(result.flat_prior) else None,
                 **{k: (v if math.isfinite(v := getattr(result, k)) else None) for k in SCALE_NAMES},
                 "skipped": result.skipped,
             }
@@ -980,6 +997,8 @@ class Trainer:
                 for k, v in result.terms.items():
                     self._writer.add_scalar(f"train/{k}", v, self.step)
                 self._writer.add_scalar("train/lr", lr, self.step)
+                if math.isfinite(result.flat_prior):
+                    self._writer.add_scalar("train/flat_prior", result.flat_prior, self.step)
                 for k in SCALE_NAMES:
                     if math.isfinite(getattr(result, k)):
                         self._writer.add_scalar(f"scale/{k}", getattr(result, k), self.step)

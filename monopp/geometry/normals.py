@@ -198,7 +198,8 @@ def flat_area_mask(
     trapezoid: tuple[float, float, float, float, float, float] | None = DEFAULT_TRAPEZOID,
     rescale_to_height: bool = True,
     prior_fallback: float = 0.0,
-) -> Tensor:
+    return_fallback: bool = False,
+) -> Tensor | tuple[Tensor, Tensor]:
     """M_flat: road pixels by normal direction, image region and planar-parallax structure.
 
     A pixel is flat when its surface normal is within ``max_angle_deg`` of N, it lies inside
@@ -223,9 +224,11 @@ def flat_area_mask(
         rescale_to_height: compute gamma from the height-rescaled depth.
         prior_fallback: fraction in [0, 1] of the trapezoid below which an image's mask falls
             back to the trapezoid (0 = never; needs a trapezoid).
+        return_fallback: also return which images fell back.
 
     Returns:
-        [B,1,H,W] bool (no gradient).
+        [B,1,H,W] bool (no gradient); with ``return_fallback`` (mask, [B] bool: the image's
+        mask is the trapezoid prior).
     """
     check_tensor("depth", depth, ("B", 1, "H", "W"))
     K = _matrix(K)
@@ -256,11 +259,12 @@ def flat_area_mask(
         pixels = pixel_grid(height_px, width_px, depth.device, depth.dtype)
         gamma = depth_to_gamma(scaled, pixels, K, normal, h)
         flat = candidate & (gamma.abs() <= max_gamma)
+        too_few = torch.zeros(depth.shape[0], dtype=torch.bool, device=depth.device)
         if prior_fallback > 0:
             found = flat.flatten(1).sum(dim=1)
             too_few = found < prior_fallback * region.sum()
             flat = torch.where(too_few[:, None, None, None], region & (depth > 0), flat)
-        return flat
+        return (flat, too_few) if return_fallback else flat
 
 
 @float32_geometry

@@ -190,6 +190,12 @@ def test_flat_area_mask_prior_fallback_per_image():
     found = (plain[0].sum() / inside.sum()).item()
     high = flat_area_mask(depth, K, normal, s.height, prior_fallback=min(1.0, found + 0.01))
     assert torch.equal(high[0], inside & (s.depth[0] > 0))
+    # return_fallback says which images took the prior, with the same mask
+    again, fell_back = flat_area_mask(depth, K, normal, s.height, prior_fallback=0.3,
+                                      return_fallback=True)  # fmt: skip
+    assert torch.equal(again, mask) and fell_back.tolist() == [False, True]
+    _, none = flat_area_mask(depth, K, normal, s.height, return_fallback=True)
+    assert none.tolist() == [False, False]  # prior_fallback 0: never
     with pytest.raises(ValueError, match="prior_fallback"):
         flat_area_mask(depth, K, normal, s.height, prior_fallback=1.5)
     with pytest.raises(ValueError, match="needs a trapezoid"):

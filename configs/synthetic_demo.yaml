@@ -6,8 +6,16 @@
 #
 # What differs from the paper's KITTI recipe, and why (measured, see README "The demo"):
 # the budget is 1232 steps instead of ~80k, from scratch instead of ImageNet weights.
-# - loss.flat.prior_fallback: an untrained student's depth has no road structure, so the
-#   normal test finds no road pixel; the trapezoid prior stands in until it does.
+# - loss.flat.prior_fallback 0.1: an untrained student's depth has no road structure, so the
+#   normal test finds no road pixel; the trapezoid prior stands in until it does. At 0.3 it
+#   never stopped: a trained student's road covers 17-23% of the trapezoid, so L_homo read the
+#   whole prior all run, parked cars included (35% of it on one training drive, where L_homo's
+#   minimum then lies at 1.2-1.3x the true translation and the pose net came out 22% long).
+#   At 0.1 seeds 0 / 1 / 2: test ratio 1.037 / 1.001 / 0.992 (0.961 / 0.924 / 0.906 at 0.3),
+#   metric AbsRel 0.125 / 0.122 / 0.151 (0.137 / 0.143 / 0.176), median-scaled 0.127 / 0.125
+#   / 0.153 (0.137 / 0.133 / 0.155), W ratio 1.004 / 1.026 / 0.956 (0.941 / 0.938 / 0.883)
+#   (docs/experiments.md "Where the scale's error lies"). configs/clip_cpu.yaml keeps 0.3: on
+#   the real clip 0.1 gave scale GT/pred 0.939 / 0.947 against 0.951 / 0.943 (seeds 0 / 1).
 # - L_homo from the first step, weight 10: with L_mono alone the from-scratch pose net
 #   learns a sideways translation in the warm-up (cosine to the true motion ~0.4 after 56
 #   steps); L_homo on the road gives it the direction and the metric length within ~100.
@@ -127,7 +135,7 @@ model:
 loss:
   mono_coarse: [4]           # L_mono once more at a quarter of the size (see the header)
   flat:
-    prior_fallback: 0.3
+    prior_fallback: 0.1      # the trapezoid prior only while the student has no road (see the header)
 
 optim:
   batch_size: 4

@@ -39,9 +39,10 @@ lint: $(STAMP)
 # The control keeps the earlier 1 / 4 / 1 epochs (336 steps) to fit the 20 minutes: it is
 # the control of the metric claim (no anchor, no scale), not of the structure, so the two
 # runs' AbsRel are not compared at equal steps.
-# The demo config stops a run whose depth collapses to the minimum (train.stop_on_collapse);
-# the control's depth collapsed in this budget before the forward start (model.initial_speed),
-# so a collapse there warns instead and the control goes on to be scored.
+# The demo config stops a run whose depth collapses to the minimum or the maximum
+# (train.stop_on_collapse); the control's depth collapsed in this budget (to the minimum before
+# the forward start, model.initial_speed; to the maximum with the coarse L_mono), so a collapse
+# there warns instead and the control goes on to be scored.
 # Each line below is a command to copy; DEMO_START times the whole demo, install included.
 DEMO_START := $(shell date +%s)
 DEMO_EVAL  := --split synthetic --data-path data/synthetic --scaling both

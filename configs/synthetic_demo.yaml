@@ -1,5 +1,6 @@
-# The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages, ~13 min of training
-# on 2 cores with native bf16 (AVX512-BF16 / AMX); about 3x that in float32 on an AVX2-only CPU.
+# The out-of-the-box demo: MonoPP on the synthetic world on a CPU, all three stages, 9-17 min of training
+# on 2 cores with native bf16 (AVX512-BF16 / AMX; two hosts of one CPU model); about 3x that in float32
+# on an AVX2-only CPU.
 # The dataset is generated into data/synthetic at first use and reused afterwards.
 # This file alone is the full model (the study's last row), what `make demo` trains.
 # Run: python -m monopp.train --config configs/synthetic_demo.yaml [--config configs/ablations/no_consist.yaml]

@@ -18,6 +18,19 @@ from monopp.utils.checkpoint import load_checkpoint, save_checkpoint
 TRAIN_HEIGHT, TRAIN_WIDTH = 64, 128  # configs/synthetic_tiny.yaml
 
 
+def tiny_world(root: Path) -> Path:
+    """A synthetic world at the tiny config's size: 3 sequences x 6 frames (1 train, 1 val,
+    1 test), one moving car, in ``root / "synthetic"``."""
+    from monopp.data import synthetic
+
+    data = root / "synthetic"
+    args = ["--out", str(data), "--sequences", "3", "--frames", "6", "--width", str(TRAIN_WIDTH),
+            "--height", str(TRAIN_HEIGHT), "--moving-objects", "1", "--quiet"]  # fmt: skip
+    if synthetic.main(args) != 0:
+        raise RuntimeError(f"the synthetic generator failed for {data}")
+    return data
+
+
 def tiny_checkpoint(path: Path) -> Path:
     """An untrained student of configs/synthetic_tiny.yaml (64 x 128), via Trainer.save."""
     cfg = load_config([TINY_CONFIG], ["model.num_scales=1"])

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from infer_fixtures import tiny_world
 from PIL import Image
 
 from monopp.config import load_config
@@ -27,10 +28,7 @@ COMMON = ["--num-workers", "0", "--quiet"]
 def world(tmp_path_factory):
     """(dataset root, checkpoint): 3 sequences x 6 frames at 128x64, an untrained checkpoint."""
     root = tmp_path_factory.mktemp("evaluate")
-    data = root / "synthetic"
-    args = ["--out", str(data), "--sequences", "3", "--frames", "6", "--width", "128",
-            "--height", "64", "--moving-objects", "1", "--quiet"]  # fmt: skip
-    assert synthetic.main(args) == 0
+    data = tiny_world(root)
     cfg = load_config(
         [REPO / "configs" / "synthetic_tiny.yaml"],
         [

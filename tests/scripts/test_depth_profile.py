@@ -1,19 +1,13 @@
 """scripts/depth_profile.py: pred / GT by class and GT distance, hand-computed and end to end."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
+from infer_fixtures import tiny_checkpoint, tiny_world
 from script_modules import script_module
 
-from monopp.config import load_config
-from monopp.data import synthetic
-from monopp.data.loader import build_dataset
 from monopp.evaluate import main as evaluate_main
-from monopp.trainer import Trainer
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 def test_profile_pools_the_pixels_of_a_class_and_bin():
@@ -40,25 +34,9 @@ def test_profile_pools_the_pixels_of_a_class_and_bin():
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
-    """(world root, untrained checkpoint): 3 sequences x 6 frames at 128x64."""
+    """(world root, untrained checkpoint): 3 sequences x 6 frames at the tiny config's 128x64."""
     root = tmp_path_factory.mktemp("profile")
-    data = root / "synthetic"
-    args = ["--out", str(data), "--sequences", "3", "--frames", "6", "--width", "128",
-            "--height", "64", "--moving-objects", "1", "--quiet"]  # fmt: skip
-    assert synthetic.main(args) == 0
-    cfg = load_config(
-        [REPO / "configs" / "synthetic_tiny.yaml"],
-        [
-            f"data.data_path={data}",
-            f"data.splits_dir={data / 'splits'}",
-            "data.synthetic.sequences=3",
-            "data.synthetic.frames=6",
-            "model.num_scales=1",
-            "train.device=cpu",
-        ],
-    )
-    checkpoint = Trainer(cfg, build_dataset(cfg.data, mode="train")).save(root / "ckpt.pt")
-    return data, checkpoint
+    return tiny_world(root), tiny_checkpoint(root / "ckpt.pt")
 
 
 def test_the_profile_covers_the_evaluations_pixels_of_every_class(world, tmp_path, capsys):

@@ -160,6 +160,6 @@ train:
   run_dir: runs/demo
   log_every_steps: 10
   image_log_every_steps: 100
-  checkpoint_every_steps: 200
+  checkpoint_every_steps: 0  # at epoch ends only: an epoch is 56 steps, each save 0.4 GB
   precision: auto            # bf16 where the CPU computes it natively (see the header)
   stop_on_collapse: true     # a dead student stops the demo in minutes, not at its end

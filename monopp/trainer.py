@@ -52,6 +52,7 @@ from monopp.utils.checkpoint import (
 )
 from monopp.utils.distributed import DistInfo, all_reduce_sum, any_rank
 from monopp.utils.ema import WeightAverage
+from monopp.utils.host_memory import keep_freed_memory
 from monopp.utils.seed import (
     host_rng_state,
     item_seed,
@@ -108,6 +109,7 @@ RESUMABLE_FIELDS = (
     "train.max_nonfinite_steps",
     "train.collapse_steps",
     "train.stop_on_collapse",
+    "train.keep_freed_memory",
 )
 """Config fields that may differ between a checkpoint and the run that resumes it: where the
 data and the run live, how long to train, how often to log and checkpoint. Any other
@@ -300,6 +302,8 @@ class Trainer:
     ):
         self.cfg = cfg
         self.dist = dist or DistInfo()
+        if cfg.train.keep_freed_memory:  # process-wide; before the loader's workers fork
+            keep_freed_memory()
         self.device = _resolve_device(cfg.train.device)
         if self.device.type == "cuda":  # one input size for the whole run: tune conv kernels once
             torch.backends.cudnn.benchmark = True

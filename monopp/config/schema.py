@@ -494,6 +494,12 @@ class TrainConfig:
             (:mod:`monopp.networks.conv_grad`); the same gradient up to float32 round-off,
             several times faster there than oneDNN's. No effect on CUDA, under bf16, or
             outside training.
+        keep_freed_memory: On Linux with glibc, malloc keeps freed blocks of up to 32 MiB
+            for reuse instead of returning them to the kernel
+            (:func:`monopp.utils.host_memory.keep_freed_memory`), so a CPU step reuses its
+            buffers instead of page-faulting fresh ones every step (about 15 000 faults a
+            step at the demo size). The process keeps its peak memory; the numbers do not
+            change. Process-wide, applied when the trainer is built. No effect elsewhere.
     """
 
     seed: int = 0
@@ -513,6 +519,7 @@ class TrainConfig:
     stop_on_collapse: bool = False
     select_best: Literal["self_supervised", "val_abs_rel"] = "self_supervised"
     conv_weight_grad: Literal["native", "gemm"] = "native"
+    keep_freed_memory: bool = True
 
 
 @dataclass(frozen=True)

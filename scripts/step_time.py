@@ -1,7 +1,7 @@
 """Step time of a training config under several override sets, timed side by side.
 
     python scripts/step_time.py --config configs/synthetic_demo.yaml [--config MORE.yaml]
-        [--stage 2] [--steps 10] [--warmup 2] [--threads 2] [--json FILE]
+        [--stage 2] [--steps 10] [--warmup 2] [--threads 2] [--json FILE] [--processes R]
         --variant native= --variant gemm=train.conv_weight_grad=gemm
         --variant both=train.conv_weight_grad=gemm,model.stack_sources=true
         [KEY=VALUE ...]
@@ -11,19 +11,29 @@ config plus the shared ``KEY=VALUE`` overrides plus its own, all with the same s
 stage ``--stage`` (1 warm-up, 2 homography, 3 distillation: the teacher frozen, as the
 schedule does it), and runs ``--warmup`` untimed steps. Then every timed batch is run by every
 variant in turn, so a shared machine's slow phases hit all of them alike; the script prints
-the median, mean and every step time per variant and the ratio of medians to the first
-variant. The batches are the config's training set in order (``data.num_workers`` is not
+the median, mean and every step time per variant, the ratio of medians to the first
+variant and the median of the process's minor page faults during a timed step. The batches are the config's training set in order (``data.num_workers`` is not
 used: no loader in the timing). A machine running other work gives other numbers: name the
 CPU and the threads with the result.
+
+A process-wide setting (``train.keep_freed_memory``: the first trainer built applies it to
+the whole process) cannot be compared in one process. ``--processes R`` times every variant
+in a fresh interpreter of its own instead, R rounds of them in turn (variant A, B, ..., then A,
+B, ... again), each process running ``--warmup`` untimed and ``--steps`` timed steps; a
+variant's step times are pooled over its rounds.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import resource
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -57,6 +67,9 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
 
 STAGES = ("warmup", "homography", "distill")
 
+FAULTS: dict[str, list[int]] = {}
+"""Minor page faults of each timed step per variant, filled by the last timing."""
+
 
 def first_epoch_of_stage(cfg, stage: int) -> int:
     """The first epoch of stage ``stage`` (1 warmup, 2 homography, 3 distill) in the schedule."""
@@ -68,7 +81,10 @@ def first_epoch_of_stage(cfg, stage: int) -> int:
 
 
 def time_variants(configs, shared, variants, stage=2, steps=10, warmup=2):
-    """{name: [seconds per timed step]} for each (name, overrides) of ``variants``."""
+    """{name: [seconds per timed step]} for each (name, overrides) of ``variants``.
+
+    Also fills ``FAULTS[name]``: the process's minor page faults during each timed step.
+    """
     if steps < 1 or warmup < 0:
         raise StepTimeError(f"--steps must be >= 1 and --warmup >= 0, got {steps}, {warmup}")
     trainers, data = {}, None
@@ -92,11 +108,41 @@ def time_variants(configs, shared, variants, stage=2, steps=10, warmup=2):
         for b in batches[:warmup]:
             trainer.train_step(b)
     times: dict[str, list[float]] = {name: [] for name in trainers}
+    FAULTS.clear()
     for b in batches[warmup:]:
         for name, trainer in trainers.items():
+            f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
             t0 = time.perf_counter()
             trainer.train_step(b)
             times[name].append(time.perf_counter() - t0)
+            f1 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+            FAULTS.setdefault(name, []).append(f1 - f0)
+    return times
+
+
+def time_in_processes(configs, shared, variants, stage, steps, warmup, threads, rounds):
+    """{name: [seconds per timed step]}: each variant in its own interpreter, ``rounds`` times."""
+    if rounds < 1:
+        raise StepTimeError(f"--processes must be >= 1, got {rounds}")
+    times: dict[str, list[float]] = {name: [] for name, _ in variants}
+    FAULTS.clear()
+    with tempfile.TemporaryDirectory() as folder:
+        for r in range(rounds):
+            for name, overrides in variants:
+                out = Path(folder) / f"{name}_{r}.json"
+                command = [sys.executable, __file__, "--stage", str(stage), "--steps", str(steps)]
+                command += ["--warmup", str(warmup), "--threads", str(threads), "--json", str(out)]
+                command += [a for c in configs for a in ("--config", str(c))]
+                command += ["--variant", f"{name}={','.join(overrides)}", *shared]
+                done = subprocess.run(
+                    command, capture_output=True, text=True, env=os.environ.copy()
+                )
+                if done.returncode != 0:
+                    tail = (done.stderr.strip().splitlines() or ["no message"])[-1]
+                    raise StepTimeError(f"--variant {name} (round {r + 1}) failed: {tail}")
+                step = json.loads(out.read_text())["steps"][name]
+                times[name] += step["all_s"]
+                FAULTS.setdefault(name, []).extend(step["faults"])
     return times
 
 
@@ -109,6 +155,8 @@ def summarise(times: dict[str, list[float]]) -> dict[str, dict[str, float | list
             "mean_s": statistics.fmean(v),
             "ratio_to_first": statistics.median(v) / first,
             "all_s": [round(x, 4) for x in v],
+            "faults": FAULTS.get(name, []),
+            "faults_median": statistics.median(FAULTS[name]) if FAULTS.get(name) else None,
         }
         for name, v in times.items()
     }
@@ -123,6 +171,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup", type=int, default=2, help="untimed steps per variant")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: as set)")
     parser.add_argument("--json", metavar="FILE", help="also write the result here")
+    parser.add_argument(
+        "--processes", type=int, default=0, metavar="R",
+        help="time each variant in a fresh process, R rounds (0: all in this process)",
+    )  # fmt: skip
     args, shared = parser.parse_known_args(argv)
     try:
         bad = [s for s in shared if "=" not in s]
@@ -134,7 +186,15 @@ def main(argv: list[str] | None = None) -> int:
             raise StepTimeError(f"--variant names must differ, got {names}")
         if args.threads:
             torch.set_num_threads(args.threads)
-        times = time_variants(args.config, shared, variants, args.stage, args.steps, args.warmup)
+        if args.processes:
+            times = time_in_processes(
+                args.config, shared, variants, args.stage, args.steps, args.warmup,
+                torch.get_num_threads(), args.processes,
+            )  # fmt: skip
+        else:
+            times = time_variants(
+                args.config, shared, variants, args.stage, args.steps, args.warmup
+            )
     except StepTimeError as e:
         print(f"step_time: error: {e}", file=sys.stderr)
         return 2
@@ -142,13 +202,15 @@ def main(argv: list[str] | None = None) -> int:
         "cpu": platform.processor() or platform.machine(),
         "threads": torch.get_num_threads(),
         "stage": args.stage,
+        "processes": args.processes,
         "variants": dict(variants),
         "steps": summarise(times),
     }
     for name, s in result["steps"].items():
         print(
             f"{name}: median {s['median_s']:.3f} s, mean {s['mean_s']:.3f} s, "
-            f"x{s['ratio_to_first']:.3f} of the first; all {s['all_s']}"
+            f"x{s['ratio_to_first']:.3f} of the first, {s['faults_median']:.0f} page faults; "
+            f"all {s['all_s']}"
         )
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")

@@ -51,6 +51,35 @@ def test_every_variant_times_every_step_in_the_asked_stage(st, data_args, tmp_pa
     assert result["threads"] == 1 and result["stage"] == 3
 
 
+def test_fresh_processes_time_a_process_wide_setting(st, data_args, tmp_path):
+    out = tmp_path / "p.json"
+    rc = st.main([
+        "--config", TINY, "--stage", "2", "--steps", "2", "--warmup", "1", "--threads", "1",
+        "--processes", "2",
+        "--variant", "kept=train.keep_freed_memory=true",
+        "--variant", "default=train.keep_freed_memory=false",
+        "--json", str(out), *data_args,
+    ])  # fmt: skip
+    assert rc == 0
+    result = json.loads(out.read_text())
+    assert result["processes"] == 2 and result["threads"] == 1
+    kept, default = result["steps"]["kept"], result["steps"]["default"]
+    for s in (kept, default):  # two rounds of two timed steps, pooled
+        assert len(s["all_s"]) == 4 and len(s["faults"]) == 4
+    # in a process of its own each setting holds: glibc's default faults its buffers in
+    # again every step, the kept memory does not
+    assert default["faults_median"] > 10 * max(kept["faults_median"], 10), (default, kept)
+
+
+def test_a_failing_variant_process_is_named(st, data_args, capsys):
+    rc = st.main([
+        "--config", TINY, "--steps", "1", "--warmup", "0", "--processes", "1",
+        "--variant", "bad=model.max_depth=-1", *data_args,
+    ])  # fmt: skip
+    assert rc == 2
+    assert "--variant bad (round 1) failed" in capsys.readouterr().err
+
+
 def test_the_stage_maps_to_its_first_epoch(st):
     cfg = load_config([TINY], ["schedule.warmup.epochs=2", "schedule.homography.epochs=3"])
     assert [st.first_epoch_of_stage(cfg, s) for s in (1, 2, 3)] == [0, 2, 5]

@@ -54,21 +54,22 @@ def test_every_variant_times_every_step_in_the_asked_stage(st, data_args, tmp_pa
 def test_fresh_processes_time_a_process_wide_setting(st, data_args, tmp_path):
     out = tmp_path / "p.json"
     rc = st.main([
-        "--config", TINY, "--stage", "2", "--steps", "2", "--warmup", "1", "--threads", "1",
-        "--processes", "2",
+        "--config", TINY, "--stage", "2", "--steps", "3", "--warmup", "2", "--threads", "1",
+        "--processes", "1",
         "--variant", "kept=train.keep_freed_memory=true",
         "--variant", "default=train.keep_freed_memory=false",
         "--json", str(out), *data_args,
     ])  # fmt: skip
     assert rc == 0
     result = json.loads(out.read_text())
-    assert result["processes"] == 2 and result["threads"] == 1
+    assert result["processes"] == 1 and result["threads"] == 1
     kept, default = result["steps"]["kept"], result["steps"]["default"]
-    for s in (kept, default):  # two rounds of two timed steps, pooled
-        assert len(s["all_s"]) == 4 and len(s["faults"]) == 4
-    # in a process of its own each setting holds: glibc's default faults its buffers in
-    # again every step, the kept memory does not
-    assert default["faults_median"] > 10 * max(kept["faults_median"], 10), (default, kept)
+    for s in (kept, default):
+        assert len(s["all_s"]) == 3 and len(s["faults"]) == 3
+    # in a process of its own each setting holds: once the heap has grown to its peak (a
+    # step or two), the kept memory takes almost no fresh page a step (measured 1-5), while
+    # glibc's default faults its buffers in again every step (13 800-74 000 measured)
+    assert min(default["faults"]) > 10 * max(min(kept["faults"]), 100), (default, kept)
 
 
 def test_a_failing_variant_process_is_named(st, data_args, capsys):

@@ -12,8 +12,9 @@ stage ``--stage`` (1 warm-up, 2 homography, 3 distillation: the teacher frozen, 
 schedule does it), and runs ``--warmup`` untimed steps. Then every timed batch is run by every
 variant in turn, so a shared machine's slow phases hit all of them alike; the script prints
 the median, mean and every step time per variant, the ratio of medians to the first
-variant and the median of the process's minor page faults during a timed step. The batches are the config's training set in order (``data.num_workers`` is not
-used: no loader in the timing). A machine running other work gives other numbers: name the
+variant and the median of the process's minor page faults during a timed step. The batches
+are the config's training set in order (``data.num_workers`` is not used: no loader in the
+timing). A machine running other work gives other numbers: name the
 CPU and the threads with the result.
 
 A process-wide setting (``train.keep_freed_memory``: the first trainer built applies it to

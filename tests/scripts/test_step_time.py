@@ -51,6 +51,7 @@ def test_every_variant_times_every_step_in_the_asked_stage(st, data_args, tmp_pa
     assert result["threads"] == 1 and result["stage"] == 3
 
 
+@pytest.mark.slow  # ~25 s: two fresh interpreters training; the property is also test_host_memory's
 def test_fresh_processes_time_a_process_wide_setting(st, data_args, tmp_path):
     out = tmp_path / "p.json"
     rc = st.main([

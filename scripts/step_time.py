@@ -14,8 +14,8 @@ variant in turn, so a shared machine's slow phases hit all of them alike; the sc
 the median, mean and every step time per variant, the ratio of medians to the first
 variant and the median of the process's minor page faults during a timed step. The batches
 are the config's training set in order (``data.num_workers`` is not used: no loader in the
-timing). A machine running other work gives other numbers: name the
-CPU and the threads with the result.
+timing). A machine running other work gives other numbers: name the CPU and the threads with
+the result.
 
 A process-wide setting (``train.keep_freed_memory``: the first trainer built applies it to
 the whole process) cannot be compared in one process. ``--processes R`` times every variant
@@ -68,9 +68,6 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
 
 STAGES = ("warmup", "homography", "distill")
 
-FAULTS: dict[str, list[int]] = {}
-"""Minor page faults of each timed step per variant, filled by the last timing."""
-
 
 def first_epoch_of_stage(cfg, stage: int) -> int:
     """The first epoch of stage ``stage`` (1 warmup, 2 homography, 3 distill) in the schedule."""
@@ -82,9 +79,11 @@ def first_epoch_of_stage(cfg, stage: int) -> int:
 
 
 def time_variants(configs, shared, variants, stage=2, steps=10, warmup=2):
-    """{name: [seconds per timed step]} for each (name, overrides) of ``variants``.
+    """Each (name, overrides) of ``variants`` timed in this process.
 
-    Also fills ``FAULTS[name]``: the process's minor page faults during each timed step.
+    Returns:
+        ({name: [seconds per timed step]}, {name: [the process's minor page faults during
+        each timed step]}).
     """
     if steps < 1 or warmup < 0:
         raise StepTimeError(f"--steps must be >= 1 and --warmup >= 0, got {steps}, {warmup}")
@@ -109,24 +108,23 @@ def time_variants(configs, shared, variants, stage=2, steps=10, warmup=2):
         for b in batches[:warmup]:
             trainer.train_step(b)
     times: dict[str, list[float]] = {name: [] for name in trainers}
-    FAULTS.clear()
+    faults: dict[str, list[int]] = {name: [] for name in trainers}
     for b in batches[warmup:]:
         for name, trainer in trainers.items():
             f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
             t0 = time.perf_counter()
             trainer.train_step(b)
             times[name].append(time.perf_counter() - t0)
-            f1 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-            FAULTS.setdefault(name, []).append(f1 - f0)
-    return times
+            faults[name].append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+    return times, faults
 
 
 def time_in_processes(configs, shared, variants, stage, steps, warmup, threads, rounds):
-    """{name: [seconds per timed step]}: each variant in its own interpreter, ``rounds`` times."""
+    """As :func:`time_variants`, each variant in its own interpreter, ``rounds`` times."""
     if rounds < 1:
         raise StepTimeError(f"--processes must be >= 1, got {rounds}")
     times: dict[str, list[float]] = {name: [] for name, _ in variants}
-    FAULTS.clear()
+    faults: dict[str, list[int]] = {name: [] for name, _ in variants}
     with tempfile.TemporaryDirectory() as folder:
         for r in range(rounds):
             for name, overrides in variants:
@@ -143,12 +141,14 @@ def time_in_processes(configs, shared, variants, stage, steps, warmup, threads, 
                     raise StepTimeError(f"--variant {name} (round {r + 1}) failed: {tail}")
                 step = json.loads(out.read_text())["steps"][name]
                 times[name] += step["all_s"]
-                FAULTS.setdefault(name, []).extend(step["faults"])
-    return times
+                faults[name] += step["faults"]
+    return times, faults
 
 
-def summarise(times: dict[str, list[float]]) -> dict[str, dict[str, float | list[float]]]:
-    """Median, mean, all and the ratio of medians to the first variant."""
+def summarise(
+    times: dict[str, list[float]], faults: dict[str, list[int]]
+) -> dict[str, dict[str, float | list[float]]]:
+    """Median, mean, all, the ratio of medians to the first variant, and the page faults."""
     first = statistics.median(next(iter(times.values())))
     return {
         name: {
@@ -156,8 +156,8 @@ def summarise(times: dict[str, list[float]]) -> dict[str, dict[str, float | list
             "mean_s": statistics.fmean(v),
             "ratio_to_first": statistics.median(v) / first,
             "all_s": [round(x, 4) for x in v],
-            "faults": FAULTS.get(name, []),
-            "faults_median": statistics.median(FAULTS[name]) if FAULTS.get(name) else None,
+            "faults": faults[name],
+            "faults_median": statistics.median(faults[name]),
         }
         for name, v in times.items()
     }
@@ -188,12 +188,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.threads:
             torch.set_num_threads(args.threads)
         if args.processes:
-            times = time_in_processes(
+            times, faults = time_in_processes(
                 args.config, shared, variants, args.stage, args.steps, args.warmup,
                 torch.get_num_threads(), args.processes,
             )  # fmt: skip
         else:
-            times = time_variants(
+            times, faults = time_variants(
                 args.config, shared, variants, args.stage, args.steps, args.warmup
             )
     except StepTimeError as e:
@@ -205,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         "stage": args.stage,
         "processes": args.processes,
         "variants": dict(variants),
-        "steps": summarise(times),
+        "steps": summarise(times, faults),
     }
     for name, s in result["steps"].items():
         print(

@@ -41,9 +41,9 @@ print(json.dumps({"applied": applied, "again": keep_freed_memory() if applied el
                   "faults": faults, "pages": sum(sizes) * 4 / 4096}))
 """
 
-# Two training steps of the tiny config; the losses and a digest of the weights.
+# Two training steps of the tiny config; the losses and each weight tensor's bytes (hashed).
 STEPS = """
-import json, sys, torch
+import hashlib, json, sys, torch
 from synthetic_samples import SceneSamples
 from monopp.batch import collate
 from monopp.config import load_config
@@ -54,14 +54,16 @@ samples = SceneSamples(n=2)
 trainer = Trainer(cfg, samples)
 batch = collate([samples[0], samples[1]])
 losses = [trainer.train_step(batch).loss for _ in range(2)]
-weights = [float(p.double().sum()) for p in trainer.model.parameters()]
+weights = [hashlib.sha256(p.detach().contiguous().numpy().tobytes()).hexdigest()
+           for p in trainer.model.parameters()]
 print(json.dumps({"applied": host_memory._applied, "losses": losses, "weights": weights}))
 """
 
 
 def _run(code: str, *args: str) -> dict:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), str(REPO / "tests"), env.get("PYTHONPATH", "")])
+    paths = [str(REPO), str(REPO / "tests"), env.get("PYTHONPATH", "")]
+    env["PYTHONPATH"] = os.pathsep.join(p for p in paths if p)
     done = subprocess.run(
         [sys.executable, "-c", code, *args],
         capture_output=True,

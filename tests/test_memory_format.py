@@ -80,3 +80,31 @@ def test_precision_auto_is_bf16_only_where_the_cpu_computes_it(tmp_path, monkeyp
     assert resolve_precision("bf16", torch.device("cpu")) == "bf16"
     with pytest.raises(ConfigError, match="train.precision"):
         config("train.precision=half")
+
+
+def _auto_precision_in_fresh_process(env_changes):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, **env_changes}
+    code = (
+        "import torch; from monopp.trainer import resolve_precision; "
+        "print(resolve_precision('auto', torch.device('cpu')))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,
+        timeout=120,
+    )
+    return out.stdout.strip().splitlines()[-1]
+
+
+def test_precision_auto_follows_onednn_s_isa_cap():
+    # ONEDNN_MAX_CPU_ISA=AVX2 (with ATEN_CPU_CAPABILITY=avx2) runs an AVX-512 CPU's kernels
+    # as an AVX2-only CPU's, README "The AVX2 code path on an AVX-512 CPU": auto must then
+    # train in float32, as it does on such a CPU, not in bf16 that oneDNN would emulate
+    if not trainer_module.cpu_has_bf16():
+        pytest.skip("this CPU has no native bf16: auto is float32 with or without the cap")
+    assert _auto_precision_in_fresh_process({}) == "bf16"
+    capped = {"ONEDNN_MAX_CPU_ISA": "AVX2", "ATEN_CPU_CAPABILITY": "avx2"}
+    assert _auto_precision_in_fresh_process(capped) == "fp32"

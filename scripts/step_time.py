@@ -22,6 +22,12 @@ the whole process) cannot be compared in one process. ``--processes R`` times ev
 in a fresh interpreter of its own instead, R rounds of them in turn (variant A, B, ..., then A,
 B, ... again), each process running ``--warmup`` untimed and ``--steps`` timed steps; a
 variant's step times are pooled over its rounds.
+
+A variant's entry ``env:VAR=VALUE`` sets an environment variable in that variant's processes
+only (it needs ``--processes``: what the environment selects, such as the CPU kernels, is fixed
+when the interpreter starts). ``env:ONEDNN_MAX_CPU_ISA=AVX2,env:ATEN_CPU_CAPABILITY=avx2``
+runs an AVX-512 CPU's kernels as an AVX2-only CPU's (README "The AVX2 code path on an
+AVX-512 CPU"); each variant's JSON entry records the precision it trained in.
 """
 
 from __future__ import annotations
@@ -66,6 +72,23 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
     return name, overrides
 
 
+ENV_PREFIX = "env:"
+
+
+def split_env(overrides: list[str]) -> tuple[list[str], dict[str, str]]:
+    """A variant's entries -> (config overrides, {VAR: VALUE} of its ``env:VAR=VALUE`` ones)."""
+    config, env = [], {}
+    for entry in overrides:
+        if entry.startswith(ENV_PREFIX):
+            var, _, value = entry[len(ENV_PREFIX) :].partition("=")
+            if not var:
+                raise StepTimeError(f"{entry!r}: expected env:VAR=VALUE")
+            env[var] = value
+        else:
+            config.append(entry)
+    return config, env
+
+
 STAGES = ("warmup", "homography", "distill")
 
 
@@ -83,12 +106,18 @@ def time_variants(configs, shared, variants, stage=2, steps=10, warmup=2):
 
     Returns:
         ({name: [seconds per timed step]}, {name: [the process's minor page faults during
-        each timed step]}).
+        each timed step]}, {name: the precision its trainer resolved}).
     """
     if steps < 1 or warmup < 0:
         raise StepTimeError(f"--steps must be >= 1 and --warmup >= 0, got {steps}, {warmup}")
     trainers, data = {}, None
     for name, overrides in variants:
+        overrides, env = split_env(overrides)
+        if env:
+            raise StepTimeError(
+                f"--variant {name} sets {ENV_PREFIX}{next(iter(env))}: an environment "
+                "variable takes effect only in a fresh interpreter; add --processes R"
+            )
         try:
             cfg = load_config(configs, [*shared, *overrides])
         except ConfigError as e:
@@ -116,7 +145,7 @@ def time_variants(configs, shared, variants, stage=2, steps=10, warmup=2):
             trainer.train_step(b)
             times[name].append(time.perf_counter() - t0)
             faults[name].append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
-    return times, faults
+    return times, faults, {name: trainer.precision for name, trainer in trainers.items()}
 
 
 def time_in_processes(configs, shared, variants, stage, steps, warmup, threads, rounds):
@@ -125,16 +154,18 @@ def time_in_processes(configs, shared, variants, stage, steps, warmup, threads, 
         raise StepTimeError(f"--processes must be >= 1, got {rounds}")
     times: dict[str, list[float]] = {name: [] for name, _ in variants}
     faults: dict[str, list[int]] = {name: [] for name, _ in variants}
+    precisions: dict[str, str] = {}
     with tempfile.TemporaryDirectory() as folder:
         for r in range(rounds):
-            for name, overrides in variants:
+            for name, entries in variants:
+                overrides, env = split_env(entries)
                 out = Path(folder) / f"{name}_{r}.json"
                 command = [sys.executable, __file__, "--stage", str(stage), "--steps", str(steps)]
                 command += ["--warmup", str(warmup), "--threads", str(threads), "--json", str(out)]
                 command += [a for c in configs for a in ("--config", str(c))]
                 command += ["--variant", f"{name}={','.join(overrides)}", *shared]
                 done = subprocess.run(
-                    command, capture_output=True, text=True, env=os.environ.copy()
+                    command, capture_output=True, text=True, env={**os.environ, **env}
                 )
                 if done.returncode != 0:
                     tail = (done.stderr.strip().splitlines() or ["no message"])[-1]
@@ -142,13 +173,14 @@ def time_in_processes(configs, shared, variants, stage, steps, warmup, threads, 
                 step = json.loads(out.read_text())["steps"][name]
                 times[name] += step["all_s"]
                 faults[name] += step["faults"]
-    return times, faults
+                precisions[name] = step["precision"]
+    return times, faults, precisions
 
 
 def summarise(
-    times: dict[str, list[float]], faults: dict[str, list[int]]
+    times: dict[str, list[float]], faults: dict[str, list[int]], precisions: dict[str, str]
 ) -> dict[str, dict[str, float | list[float]]]:
-    """Median, mean, all, the ratio of medians to the first variant, and the page faults."""
+    """Median, mean, all, the ratio of medians, the page faults and precision per variant."""
     first = statistics.median(next(iter(times.values())))
     return {
         name: {
@@ -158,6 +190,7 @@ def summarise(
             "all_s": [round(x, 4) for x in v],
             "faults": faults[name],
             "faults_median": statistics.median(faults[name]),
+            "precision": precisions[name],
         }
         for name, v in times.items()
     }
@@ -182,18 +215,23 @@ def main(argv: list[str] | None = None) -> int:
         if bad:
             raise StepTimeError(f"unknown argument {bad[0]!r} (overrides are KEY=VALUE)")
         variants = [parse_variant(v) for v in args.variant]
+        for name, entries in variants:
+            try:
+                split_env(entries)
+            except StepTimeError as e:
+                raise StepTimeError(f"--variant {name}: {e}") from e
         names = [n for n, _ in variants]
         if len(set(names)) != len(names):
             raise StepTimeError(f"--variant names must differ, got {names}")
         if args.threads:
             torch.set_num_threads(args.threads)
         if args.processes:
-            times, faults = time_in_processes(
+            times, faults, precisions = time_in_processes(
                 args.config, shared, variants, args.stage, args.steps, args.warmup,
                 torch.get_num_threads(), args.processes,
             )  # fmt: skip
         else:
-            times, faults = time_variants(
+            times, faults, precisions = time_variants(
                 args.config, shared, variants, args.stage, args.steps, args.warmup
             )
     except StepTimeError as e:
@@ -205,12 +243,13 @@ def main(argv: list[str] | None = None) -> int:
         "stage": args.stage,
         "processes": args.processes,
         "variants": dict(variants),
-        "steps": summarise(times, faults),
+        "steps": summarise(times, faults, precisions),
     }
     for name, s in result["steps"].items():
         print(
             f"{name}: median {s['median_s']:.3f} s, mean {s['mean_s']:.3f} s, "
-            f"x{s['ratio_to_first']:.3f} of the first, {s['faults_median']:.0f} page faults; "
+            f"x{s['ratio_to_first']:.3f} of the first, {s['faults_median']:.0f} page faults, "
+            f"{s['precision']}; "
             f"all {s['all_s']}"
         )
     if args.json:

@@ -49,6 +49,7 @@ def test_every_variant_times_every_step_in_the_asked_stage(st, data_args, tmp_pa
         assert len(s["all_s"]) == 2 and all(t > 0 for t in s["all_s"])
         assert min(s["all_s"]) <= s["median_s"] <= max(s["all_s"])
     assert result["threads"] == 1 and result["stage"] == 3
+    assert steps["plain"]["precision"] == "fp32"  # the schema's default, recorded per variant
 
 
 @pytest.mark.slow  # ~25 s: two fresh interpreters training; the property is also test_host_memory's
@@ -82,6 +83,31 @@ def test_a_failing_variant_process_is_named(st, data_args, capsys):
     assert "--variant bad (round 1) failed" in capsys.readouterr().err
 
 
+def test_env_entries_split_from_the_config_overrides(st):
+    config, env = st.split_env(
+        ["train.seed=1", "env:ONEDNN_MAX_CPU_ISA=AVX2", "env:EMPTY=", "model.num_scales=1"]
+    )
+    assert config == ["train.seed=1", "model.num_scales=1"]
+    assert env == {"ONEDNN_MAX_CPU_ISA": "AVX2", "EMPTY": ""}
+
+
+@pytest.mark.slow  # ~20 s: two fresh interpreters training
+def test_an_env_entry_reaches_only_its_variant_s_processes(st, data_args, tmp_path):
+    from monopp.deploy.paths import cpu_has_bf16
+
+    if not cpu_has_bf16():
+        pytest.skip("needs a CPU with native bf16: the cap must turn auto's bf16 into float32")
+    out = tmp_path / "e.json"
+    rc = st.main([
+        "--config", TINY, "--steps", "1", "--warmup", "0", "--threads", "1", "--processes", "1",
+        "--variant", "native=", "--variant", "avx2=env:ONEDNN_MAX_CPU_ISA=AVX2",
+        "--json", str(out), "train.precision=auto", *data_args,
+    ])  # fmt: skip
+    assert rc == 0
+    steps = json.loads(out.read_text())["steps"]
+    assert steps["native"]["precision"] == "bf16" and steps["avx2"]["precision"] == "fp32"
+
+
 def test_the_stage_maps_to_its_first_epoch(st):
     cfg = load_config([TINY], ["schedule.warmup.epochs=2", "schedule.homography.epochs=3"])
     assert [st.first_epoch_of_stage(cfg, s) for s in (1, 2, 3)] == [0, 2, 5]
@@ -98,6 +124,8 @@ def test_the_stage_maps_to_its_first_epoch(st):
         (["--variant", "a=", "--variant", "a="], "names must differ"),
         (["--variant", "a=", "stray"], "unknown argument 'stray'"),
         (["--variant", "a=model.no_such_key=1"], "--variant a: .*model.no_such_key"),
+        (["--variant", "a=env:=1"], "--variant a: 'env:=1': expected env:VAR=VALUE"),
+        (["--variant", "a=env:X=1"], "--variant a sets env:X: .* add --processes R"),
     ],
 )
 def test_bad_arguments_are_named(st, capsys, args, message):

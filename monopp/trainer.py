@@ -640,11 +640,11 @@ class Trainer:
         if self.main:
             self._open_logs()
             if cfg.train.precision == "auto":
-                why = "natively" if self.precision == "bf16" else "not natively: float32"
+                does = "computes" if self.precision == "bf16" else "does not compute"
                 self._print(
-                    f"train.precision auto: {self.precision} (the {self.device.type} computes "
-                    f"bfloat16 {why}), {'channels-last' if self.channels_last else 'contiguous'} "
-                    "memory"
+                    f"train.precision auto: {self.precision} (the {self.device.type} {does} "
+                    f"bfloat16 natively), "
+                    f"{'channels-last' if self.channels_last else 'contiguous'} memory"
                 )
             every = cfg.train.val_every_epochs
             if self.val_set is None or not every:

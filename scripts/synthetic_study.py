@@ -1,6 +1,7 @@
 """The paper's Table 3 on the synthetic world: the full model and every ablation, one budget.
 
-    python scripts/synthetic_study.py --minutes-per-run 10 [--seeds 0 1 2] [--out runs/study]
+    python scripts/synthetic_study.py --minutes-per-run 10 | --equal-steps [--seeds 0 1 2]
+        [--out runs/study]
         [--only NAME[,NAME]] [--overwrite] [--config configs/synthetic_demo.yaml]
         [--ablations configs/ablations] [--probe-steps 3] [KEY=VALUE ...]
 
@@ -38,6 +39,11 @@ single-seed version (``OUT/study.json`` without a version, a row's results in ``
 is refused with exit status 2: give another ``--out``. Trailing ``KEY=VALUE`` tokens are
 config overrides for every run (e.g. the data path; not ``train.seed``). The budget is per
 run; the probe (well under a minute) comes on top of it.
+
+``--equal-steps`` (instead of ``--minutes-per-run``) compares the rows at equal steps rather
+than equal time: every run trains the config's own schedule (epochs and milestones as the
+YAML has them), with no probe, so a row whose step is dearer gets the same steps and more
+minutes; ``study_run.json`` says ``"equal_steps": true``.
 
 Exit status: 0 = every selected run has metrics, 1 = a run failed (the others still ran),
 2 = bad arguments.
@@ -537,7 +543,9 @@ def row_status(row: Row, seeds: Sequence[int]) -> str:
     return f"{done}/{len(seeds)} done; {others}"
 
 
-def study_table(rows: Sequence[Row], minutes: float | None, seeds: Sequence[int]) -> str:
+def study_table(
+    rows: Sequence[Row], minutes: float | None, seeds: Sequence[int], equal_steps: bool = False
+) -> str:
     """``study.md``: the Table 3 layout (metric depth, no scaling) and the scale columns.
 
     Each cell is the mean +- std over the seeds; between the tables, whether the full model
@@ -571,6 +579,8 @@ def study_table(rows: Sequence[Row], minutes: float | None, seeds: Sequence[int]
             ]
         )
     budget = f"{minutes:g} minutes of training per run, " if minutes else ""
+    if equal_steps:
+        budget = "every run on the config's own schedule (equal steps), "
     seed_list = ", ".join(str(s) for s in seeds)
     lines = [
         f"# Table 3 on the synthetic world ({len(seeds)} seeds)",
@@ -665,7 +675,7 @@ def write_study(
     out: Path, rows: Sequence[Row], minutes: float | None, seeds: Sequence[int], info: dict
 ) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    (out / "study.md").write_text(study_table(rows, minutes, seeds))
+    (out / "study.md").write_text(study_table(rows, minutes, seeds, info.get("equal_steps", False)))
     payload = study_payload(rows, minutes, seeds, info)
     (out / "study.json").write_text(json.dumps(payload, indent=2) + "\n")
 
@@ -790,8 +800,15 @@ def run_seed(
     else:
         for file in (*METRICS_FILES, PLAN):
             (run_dir / file).unlink(missing_ok=True)
-        budget = args.minutes_per_run * 60 - OVERHEAD_S
-        if schedule is not None:
+        budget = (args.minutes_per_run or 0) * 60 - OVERHEAD_S
+        if args.equal_steps:  # the config's own schedule for every row: the same steps
+            epochs, milestones = stage_epochs(cfg), list(cfg.optim.lr_milestones)
+            planned, timing, per_epoch = None, None, None
+            print(
+                f"{PROG}: {tag} {name}: the config's own schedule, epochs "
+                f"{'/'.join(str(epochs.get(s, 0)) for s in STAGES)} (--equal-steps, no probe)"
+            )
+        elif schedule is not None:
             epochs, milestones = schedule["epochs"], list(schedule["lr_milestones"])
             planned, timing, per_epoch = schedule.get("planned_s"), None, None
             print(
@@ -822,6 +839,7 @@ def run_seed(
         plan = {
             "seed": seed,
             "minutes_per_run": args.minutes_per_run,
+            "equal_steps": bool(args.equal_steps),
             "epochs": epochs,
             "lr_milestones": milestones,
             "probe": timing,
@@ -854,8 +872,11 @@ def build_parser() -> argparse.ArgumentParser:
         "synthetic world, each seed of each row for the same wall time; write OUT/study.md "
         "and study.json.",
     )
+    parser.add_argument("--minutes-per-run", type=float, metavar="N", help="training budget a run")
     parser.add_argument(
-        "--minutes-per-run", type=float, required=True, metavar="N", help="training budget a run"
+        "--equal-steps",
+        action="store_true",
+        help="instead of a budget: every run trains the config's own schedule (no probe)",
     )
     parser.add_argument(
         "--seeds",
@@ -884,7 +905,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(args.out)
     seeds = list(args.seeds)
     try:
-        if not args.minutes_per_run > 0:
+        if args.equal_steps and args.minutes_per_run is not None:
+            raise StudyError("give --minutes-per-run N or --equal-steps, not both")
+        if not args.equal_steps and args.minutes_per_run is None:
+            raise StudyError(
+                "give --minutes-per-run N (equal wall time a run) or --equal-steps (every run "
+                "on the config's own schedule)"
+            )
+        if not args.equal_steps and not args.minutes_per_run > 0:
             raise StudyError(f"--minutes-per-run must be > 0, got {args.minutes_per_run}")
         if args.probe_steps < 0:
             raise StudyError(f"--probe-steps must be >= 0, got {args.probe_steps}")
@@ -925,30 +953,51 @@ def main(argv: Sequence[str] | None = None) -> int:
     for row in rows:
         if row.name not in selected:
             row.runs = {s: earlier_result(seed_dir(out, row.name, s)) for s in seeds}
-    info = {"config": str(config), "ablations": str(ablations), "overrides": args.overrides}
+    info = {
+        "config": str(config),
+        "ablations": str(ablations),
+        "overrides": args.overrides,
+        "equal_steps": bool(args.equal_steps),
+    }
     todo = [(row, s) for s in seeds for row in rows if row.name in selected]  # seed by seed
     finished = sum(
         (seed_dir(out, row.name, s) / "metrics.json").is_file() and not args.overwrite
         for row, s in todo
     )
-    total = len(todo) * args.minutes_per_run
-    left = (len(todo) - finished) * args.minutes_per_run
-    print(
+    runs = (
         f"{PROG}: {len(selected)} row{'s' if len(selected) != 1 else ''} x {len(seeds)} "
-        f"seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))}) x "
-        f"{args.minutes_per_run:g} min = {total:g} min ({total / 60:.1f} h) of training, a "
-        f"probe a row on top"
-        + (f"; {finished} of the {len(todo)} runs have metrics (skipped): {left:g} min left"
-           if finished else ""),
-        flush=True,
-    )  # fmt: skip
+        f"seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))})"
+    )
+    if args.equal_steps:
+        epochs = stage_epochs(configs[selected[0]])
+        runs += (
+            f", every run on the config's own schedule (epochs "
+            f"{'/'.join(str(epochs.get(s, 0)) for s in STAGES)} for {selected[0]}; equal steps, "
+            "no probe)"
+        )
+        if finished:
+            runs += f"; {finished} of the {len(todo)} runs have metrics (skipped)"
+    else:
+        total = len(todo) * args.minutes_per_run
+        left = (len(todo) - finished) * args.minutes_per_run
+        runs += (
+            f" x {args.minutes_per_run:g} min = {total:g} min ({total / 60:.1f} h) of training,"
+            " a probe a row on top"
+        )
+        if finished:
+            runs += (
+                f"; {finished} of the {len(todo)} runs have metrics (skipped): {left:g} min left"
+            )
+    print(runs, flush=True)
     schedules: dict[str, dict[str, Any] | None] = {}
     failed = 0
     for k, (row, seed) in enumerate(todo, 1):
         tag = f"[{k}/{len(todo)}]"
         if row.name not in schedules:
             schedules[row.name] = (
-                None if args.overwrite else known_schedule(out / row.name, args.minutes_per_run)
+                None
+                if args.overwrite or args.equal_steps
+                else known_schedule(out / row.name, args.minutes_per_run)
             )
         cfg = load_config(row.configs, [*args.overrides, f"train.seed={seed}"])
         run = run_seed(
@@ -956,7 +1005,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             schedules[row.name],
         )  # fmt: skip
         row.runs[seed] = run
-        if schedules[row.name] is None and run.get("epochs"):
+        if schedules[row.name] is None and run.get("epochs") and not args.equal_steps:
             schedules[row.name] = {
                 "epochs": run["epochs"],
                 "lr_milestones": run.get("lr_milestones") or [],

@@ -285,6 +285,47 @@ def test_skip_resume_and_start_per_row_and_seed(study, tmp_path, monkeypatch, ca
     assert commands == [] and capsys.readouterr().out.count("metrics.json exists, skipped") == 6
 
 
+def test_equal_steps_trains_every_row_on_the_config_s_schedule(
+    study, tmp_path, monkeypatch, capsys
+):
+    out = tmp_path / "study"
+    probes = []
+    commands = _fake_runs(study, monkeypatch, probes)
+    argv = ["--equal-steps", "--out", str(out), "--only", "full,homo_only", "--seeds", "0", "1",
+            "--config", str(TINY), "schedule.homography.epochs=3",
+            "optim.lr_milestones=[4]"]  # fmt: skip
+    assert study.main(argv) == 0
+    assert probes == []  # no probe: the schedule is the config's, not a budget's
+    trains = [c for c in commands if "monopp.train" in c]
+    assert len(trains) == 4
+    tiny = load_config([str(TINY)], ["schedule.homography.epochs=3"])
+    want = [f"schedule.warmup.epochs={tiny.schedule.warmup.epochs}",
+            "schedule.homography.epochs=3",
+            f"schedule.distill.epochs={tiny.schedule.distill.epochs}",
+            "optim.lr_milestones=[4]"]  # fmt: skip
+    for command in trains:  # every row and seed: the same steps
+        assert command[-4:] == want, command
+    plans = [json.loads((out / n / f"seed_{s}" / "study_run.json").read_text())
+             for n in ("full", "homo_only") for s in (0, 1)]  # fmt: skip
+    assert all(p["equal_steps"] and p["probe"] is None and p["minutes_per_run"] is None
+               for p in plans)  # fmt: skip
+    console = capsys.readouterr().out
+    assert "every run on the config's own schedule" in console
+    assert "(--equal-steps, no probe)" in console
+    assert "equal steps" in (out / "study.md").read_text().splitlines()[2]
+    assert json.loads((out / "study.json").read_text())["equal_steps"] is True
+
+
+def test_a_budget_or_equal_steps_not_both_nor_neither(study, tmp_path, capsys):
+    both = ["--equal-steps", "--minutes-per-run", "1", "--out", str(tmp_path)]
+    assert study.main(both) == 2
+    assert "not both" in capsys.readouterr().err
+    assert study.main(["--out", str(tmp_path)]) == 2
+    assert "--minutes-per-run N (equal wall time a run) or --equal-steps" in (
+        capsys.readouterr().err
+    )
+
+
 def test_a_row_left_out_keeps_its_seeds(study, tmp_path, monkeypatch):
     out = tmp_path / "study"
     for seed, abs_rel in ((0, 0.3), (1, 0.5)):

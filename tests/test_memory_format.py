@@ -99,6 +99,7 @@ def _auto_precision_in_fresh_process(env_changes):
     return out.stdout.strip().splitlines()[-1]
 
 
+@pytest.mark.slow  # ~11 s: two fresh interpreters; the default suite is at its 10 minutes
 def test_precision_auto_follows_onednn_s_isa_cap():
     # ONEDNN_MAX_CPU_ISA=AVX2 (with ATEN_CPU_CAPABILITY=avx2) runs an AVX-512 CPU's kernels
     # as an AVX2-only CPU's, README "The AVX2 code path on an AVX-512 CPU": auto must then

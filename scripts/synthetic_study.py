@@ -780,7 +780,8 @@ def run_seed(
         args: the parsed command line (minutes_per_run, probe_steps, overwrite).
         tokens: the study's config overrides (``train.seed`` and the schedule are added).
         schedule: the epochs and milestones of another seed of the row (see
-            :func:`known_schedule`): used instead of a probe for a fresh run.
+            :func:`known_schedule`): used instead of a probe for a fresh run (not with
+            ``--equal-steps``, where every run takes the config's own schedule).
         tag: the console's "[k/N]" of the run.
     """
     plan_path = run_dir / PLAN
@@ -800,7 +801,6 @@ def run_seed(
     else:
         for file in (*METRICS_FILES, PLAN):
             (run_dir / file).unlink(missing_ok=True)
-        budget = (args.minutes_per_run or 0) * 60 - OVERHEAD_S
         if args.equal_steps:  # the config's own schedule for every row: the same steps
             epochs, milestones = stage_epochs(cfg), list(cfg.optim.lr_milestones)
             planned, timing, per_epoch = None, None, None
@@ -819,7 +819,7 @@ def run_seed(
             print(f"{PROG}: {tag} {name}: timing the steps of each stage ...")
             timing = probe(cfg, args.probe_steps)
             per_epoch = epoch_seconds(cfg, timing)
-            budget -= timing["setup_s"]
+            budget = args.minutes_per_run * 60 - OVERHEAD_S - timing["setup_s"]
             base = stage_epochs(cfg)
             epochs, planned = scale_epochs(base, per_epoch, budget)
             milestones = scale_milestones(
@@ -969,12 +969,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))})"
     )
     if args.equal_steps:
-        epochs = stage_epochs(configs[selected[0]])
-        runs += (
-            f", every run on the config's own schedule (epochs "
-            f"{'/'.join(str(epochs.get(s, 0)) for s in STAGES)} for {selected[0]}; equal steps, "
-            "no probe)"
-        )
+        runs += ", every run on the config's own schedule (equal steps, no probe)"
         if finished:
             runs += f"; {finished} of the {len(todo)} runs have metrics (skipped)"
     else:
@@ -995,9 +990,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         tag = f"[{k}/{len(todo)}]"
         if row.name not in schedules:
             schedules[row.name] = (
-                None
-                if args.overwrite or args.equal_steps
-                else known_schedule(out / row.name, args.minutes_per_run)
+                None if args.overwrite else known_schedule(out / row.name, args.minutes_per_run)
             )
         cfg = load_config(row.configs, [*args.overrides, f"train.seed={seed}"])
         run = run_seed(
@@ -1005,7 +998,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             schedules[row.name],
         )  # fmt: skip
         row.runs[seed] = run
-        if schedules[row.name] is None and run.get("epochs") and not args.equal_steps:
+        if schedules[row.name] is None and run.get("epochs"):
             schedules[row.name] = {
                 "epochs": run["epochs"],
                 "lr_milestones": run.get("lr_milestones") or [],

@@ -69,6 +69,10 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
     bad = [o for o in overrides if "=" not in o]
     if bad:
         raise StepTimeError(f"--variant {name}: {bad[0]!r} is not KEY=VALUE")
+    try:
+        split_env(overrides)  # a malformed env: entry is named with its variant here
+    except StepTimeError as e:
+        raise StepTimeError(f"--variant {name}: {e}") from e
     return name, overrides
 
 
@@ -215,11 +219,6 @@ def main(argv: list[str] | None = None) -> int:
         if bad:
             raise StepTimeError(f"unknown argument {bad[0]!r} (overrides are KEY=VALUE)")
         variants = [parse_variant(v) for v in args.variant]
-        for name, entries in variants:
-            try:
-                split_env(entries)
-            except StepTimeError as e:
-                raise StepTimeError(f"--variant {name}: {e}") from e
         names = [n for n, _ in variants]
         if len(set(names)) != len(names):
             raise StepTimeError(f"--variant names must differ, got {names}")
